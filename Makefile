@@ -1,0 +1,34 @@
+# Every target sets itself up on a fresh machine: a venv, the Debian packages the
+# parts need (when running as root), torch's CPU wheel first, then the project.
+PY      := .venv/bin/python
+PIP     := .venv/bin/pip
+STAMP   := .venv/.installed
+APT_PKGS := libusb-1.0-0 chromium
+
+.PHONY: setup test studio bench clean
+
+setup: $(STAMP)
+
+$(STAMP): pyproject.toml
+	@if [ "$$(id -u)" = "0" ]; then \
+	  missing=""; for p in $(APT_PKGS); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+	  if [ -n "$$missing" ]; then echo "apt-get install$$missing"; \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing; fi; \
+	fi
+	@[ -x $(PY) ] || python3 -m venv .venv
+	# torch first: an open range would pick a 5.5 GB CUDA build in a fresh venv.
+	$(PIP) install -q torch==2.13.0
+	$(PIP) install -q -e '.[dev]'
+	@touch $(STAMP)
+
+test: setup
+	$(PY) -m pytest tests
+
+studio: setup
+	.venv/bin/lan-o3dp studio
+
+bench: setup
+	$(PY) -m pytest tests/bench -s -q
+
+clean:
+	rm -rf .venv build *.egg-info

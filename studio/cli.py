@@ -1,0 +1,95 @@
+"""The `lan-o3dp` command line: one entry point, one sub-command module per concept.
+
+Each command module (``studio/_cmd_*.py``) exposes ``register(commands, bench)`` that adds
+its sub-parsers to the top-level ``commands`` and to ``bench``; a sub-parser's handler is
+set with ``set_defaults(handler=fn)`` and receives the parsed namespace. Heavy imports
+(torch, pybullet) stay inside handlers so that ``lan-o3dp --help`` is instant.
+
+Contract (DESIGN.md): ``--json`` prints exactly one JSON document on stdout; a user error
+raises :class:`CliError`, which exits 2 and, under ``--json``, prints ``{"error": ...}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import sys
+from typing import Any, Callable, Sequence
+
+# Command modules, in the order `--help` lists them.
+COMMAND_MODULES: tuple[str, ...] = (
+    "studio._cmd_studio",
+    "studio._cmd_sim",
+    "studio._cmd_demos",
+    "studio._cmd_train",
+    "studio._cmd_parse",
+    "studio._cmd_eval",
+    "studio._cmd_bench",
+)
+
+
+class CliError(Exception):
+    """A mistake the user can fix; the message says what was wrong and what would be right."""
+
+
+def emit(args: argparse.Namespace, document: Any, text: str | None = None) -> None:
+    """Print ``document`` as JSON under ``--json``, otherwise ``text`` (or pretty JSON)."""
+    if getattr(args, "json", False) or text is None:
+        print(json.dumps(document, indent=None if getattr(args, "json", False) else 2))
+    else:
+        print(text)
+
+
+def add_json_flag(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--json", action="store_true", help="print one JSON document on stdout")
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that honours the JSON error contract for bad arguments too."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        if "--json" in sys.argv[1:]:
+            print(json.dumps({"error": f"{self.prog}: {message}"}))
+            sys.exit(2)
+        super().error(message)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="lan-o3dp", description=__doc__.splitlines()[0])
+    commands = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    bench_parser = commands.add_parser("bench", help="latency and throughput figures")
+    bench = bench_parser.add_subparsers(dest="bench", metavar="WHAT", parser_class=_Parser)
+    bench_parser.set_defaults(handler=lambda a: bench_parser.print_help() or 0)
+    for name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name == name:  # not written yet
+                continue
+            raise
+        module.register(commands, bench)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    handler: Callable[[argparse.Namespace], int | None] | None = getattr(args, "handler", None)
+    if handler is None:
+        parser.print_help()
+        return 0
+    try:
+        return int(handler(args) or 0)
+    except CliError as exc:
+        if getattr(args, "json", False):
+            print(json.dumps({"error": str(exc)}))
+        else:
+            print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
