@@ -25,7 +25,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "studio._cmd_train",
     "studio._cmd_parse",
     "studio._cmd_eval",
-    "studio._cmd_bench",
+    "studio._cmd_bench_policy",
 )
 
 
