@@ -1,0 +1,225 @@
+"""Configuration of the object-centric diffusion policy and of guided sampling.
+
+Two dataclasses, LeRobot style: :class:`GuidanceParams` is the one guidance schema of
+DESIGN.md (API, GUI, CLI and checkpoint defaults share it) and :class:`PolicyConfig` holds
+everything that shapes the model (observation type, encoder, U-Net preset, horizons,
+scheduler). Both validate in ``__post_init__`` and round-trip through ``to_dict`` /
+``from_dict`` (plain JSON types), which is how they travel in a checkpoint.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+GUIDANCE_MODES = ("none", "noisy", "clean")
+GRAD_KINDS = ("exact", "cheap")
+SCHEDULERS = ("ddpm", "ddim")
+OBS_TYPES = ("points", "scene", "rgb")
+ENCODERS = ("mlp_residual", "dp3_mlp", "pointnet", "resnet18")
+POINT_ENCODERS = ("mlp_residual", "dp3_mlp", "pointnet")
+PREDICTION_TYPES = ("epsilon", "sample")
+
+# U-Net presets: down_dims. "default" runs in real time on a 2-core CPU; the paper-sized
+# ones are diffusion_policy's and DP3's, for GPUs.
+UNET_PRESETS: dict[str, tuple[int, ...]] = {
+    "tiny": (32, 64, 128),
+    "default": (64, 128, 256),
+    "dp": (256, 512, 1024),
+    "dp3": (512, 1024, 2048),
+}
+
+STATE_DIM = 10  # end-effector position (3) + rotation 6-D (6) + gripper opening (1)
+ACTION_DIM = 10  # absolute target position (3) + rotation 6-D (6) + gripper command (1)
+
+
+def _bad_number(x: Any) -> bool:
+    return not isinstance(x, (int, float)) or isinstance(x, bool) or math.isnan(x) or math.isinf(x)
+
+
+def _check_known(cls: type, data: Mapping[str, Any]) -> None:
+    known = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise ValueError(f"unknown {cls.__name__} field(s) {unknown}; known fields are {sorted(known)}")
+
+
+@dataclass(frozen=True)
+class GuidanceParams:
+    """Cost guidance of the sampler (paper Algorithms 1 and 2; DESIGN.md's schema).
+
+    The cost is ``D = sum_i relu(q_star - ||pos_i - C_ob||)`` over the trajectory's
+    waypoint positions in world metres; the step moves each waypoint by ``rho`` metres
+    per unit of world-frame gradient (see docs/policy.md).
+    """
+
+    # Which trajectory the cost is evaluated on: none, the noisy A_k, or the clean A_0|k.
+    mode: str = "clean"
+    # Guidance scale in metres (world-frame displacement per unit gradient per step).
+    rho: float = 0.02
+    # Safety distance in metres: waypoints closer than this to C_ob are pushed away.
+    q_star: float = 0.10
+    # Measure distances in the table plane only (x, y), as in the paper's real-robot runs.
+    xy_only: bool = False
+    # "exact": autograd through the network; "cheap": skip the network's Jacobian.
+    grad: str = "exact"
+    # Sampler used at inference, and its number of denoising steps.
+    scheduler: str = "ddim"
+    steps: int = 16
+    # Per-waypoint gradient-norm clip (world units); None = no clipping.
+    clip: float | None = None
+    # Guide only the last `window` denoising steps; None = all steps.
+    window: int | None = None
+    # Guide the final denoising step too (False = the paper's "w/o last step" ablation).
+    last_step: bool = True
+
+    def __post_init__(self) -> None:
+        if self.mode not in GUIDANCE_MODES:
+            raise ValueError(f"guidance mode must be one of {GUIDANCE_MODES}, got {self.mode=!r}")
+        if self.grad not in GRAD_KINDS:
+            raise ValueError(f"guidance grad must be one of {GRAD_KINDS}, got {self.grad=!r}")
+        if self.scheduler not in SCHEDULERS:
+            raise ValueError(f"guidance scheduler must be one of {SCHEDULERS}, got {self.scheduler=!r}")
+        for name in ("rho", "q_star"):
+            value = getattr(self, name)
+            if _bad_number(value) or value < 0:
+                raise ValueError(f"guidance {name} must be a finite number >= 0 (metres), got {name}={value!r}")
+        if not isinstance(self.steps, int) or isinstance(self.steps, bool) or not 1 <= self.steps <= 1000:
+            raise ValueError(f"guidance steps must be an integer in 1..1000, got {self.steps=!r}")
+        if self.clip is not None and (_bad_number(self.clip) or self.clip <= 0):
+            raise ValueError(f"guidance clip must be a finite number > 0 or None, got {self.clip=!r}")
+        if self.window is not None and (
+            not isinstance(self.window, int) or isinstance(self.window, bool) or self.window < 1
+        ):
+            raise ValueError(f"guidance window must be a positive integer or None, got {self.window=!r}")
+        for name in ("xy_only", "last_step"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"guidance {name} must be true or false, got {name}={getattr(self, name)!r}")
+
+    @property
+    def active(self) -> bool:
+        """Whether this guidance changes anything at all."""
+        return self.mode != "none" and self.rho > 0
+
+    def guides_step(self, index: int, n_steps: int) -> bool:
+        """Whether denoising step ``index`` (0 = first, ``n_steps - 1`` = final) is guided."""
+        if not self.active:
+            return False
+        if index == n_steps - 1 and not self.last_step:
+            return False
+        return self.window is None or index >= n_steps - self.window
+
+    def replace(self, **changes: Any) -> "GuidanceParams":
+        """A copy with ``changes`` applied (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-JSON form."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> "GuidanceParams":
+        """Build from a mapping; missing keys take defaults, unknown keys are an error."""
+        _check_known(cls, data)
+        values = dict(data)
+        for name in ("rho", "q_star", "clip"):
+            if isinstance(values.get(name), int) and not isinstance(values.get(name), bool):
+                values[name] = float(values[name])
+        return cls(**values)
+
+
+@dataclass
+class PolicyConfig:
+    """Everything that shapes the diffusion policy; travels in the checkpoint's JSON."""
+
+    # Observation
+    obs_type: str = "points"  # points: object-centric (B, To, N, 3); scene: DP3 scene cloud; rgb: images
+    n_points: int = 256  # N (points and scene)
+    image_size: tuple[int, int] = (120, 120)  # (H, W) of rgb observations
+    crop_size: tuple[int, int] = (108, 108)  # random crop in training, centre crop at inference
+    state_dim: int = STATE_DIM
+    # Encoder
+    encoder: str = "mlp_residual"
+    encoder_dim: int = 64  # feature size per observation step
+    # Horizons: To observation steps, Ta predicted actions, Tx executed actions.
+    n_obs_steps: int = 2
+    horizon: int = 16
+    n_action_steps: int = 8
+    action_dim: int = ACTION_DIM
+    # U-Net
+    unet_preset: str = "default"
+    kernel_size: int = 5
+    n_groups: int = 8
+    step_embed_dim: int = 128
+    # Noise scheduler (diffusers)
+    prediction_type: str = "epsilon"
+    num_train_timesteps: int = 100
+    beta_schedule: str = "squaredcos_cap_v2"
+    clip_sample: bool = True  # clip A_0|k to [-(1 + margin), 1 + margin]
+    normalizer_margin: float = 0.5  # detour room beyond the demonstrations' range (fraction of half-range)
+    # Augmentation (training only)
+    point_jitter: float = 0.0  # metres, Gaussian std
+    point_rot_z: float = 0.0  # radians, uniform +-
+    # Defaults for inference
+    guidance: GuidanceParams = field(default_factory=GuidanceParams)
+    task: str = ""
+
+    def __post_init__(self) -> None:
+        if self.obs_type not in OBS_TYPES:
+            raise ValueError(f"obs_type must be one of {OBS_TYPES}, got {self.obs_type=!r}")
+        if self.encoder not in ENCODERS:
+            raise ValueError(f"encoder must be one of {ENCODERS}, got {self.encoder=!r}")
+        if self.obs_type == "rgb" and self.encoder != "resnet18":
+            raise ValueError(f"obs_type 'rgb' needs encoder 'resnet18', got {self.encoder=!r}")
+        if self.obs_type != "rgb" and self.encoder not in POINT_ENCODERS:
+            raise ValueError(f"obs_type {self.obs_type!r} needs one of {POINT_ENCODERS}, got {self.encoder=!r}")
+        if self.unet_preset not in UNET_PRESETS:
+            raise ValueError(f"unet_preset must be one of {sorted(UNET_PRESETS)}, got {self.unet_preset=!r}")
+        if self.prediction_type not in PREDICTION_TYPES:
+            raise ValueError(f"prediction_type must be one of {PREDICTION_TYPES}, got {self.prediction_type=!r}")
+        if self.n_obs_steps < 1 or self.horizon < 1:
+            raise ValueError(f"need n_obs_steps >= 1 and horizon >= 1, got {self.n_obs_steps=}, {self.horizon=}")
+        if self.horizon % 4 != 0:
+            raise ValueError(f"horizon must be a multiple of 4 (two U-Net downsamplings), got {self.horizon=}")
+        if not 1 <= self.n_action_steps <= self.horizon - self.n_obs_steps + 1:
+            raise ValueError(
+                "need 1 <= n_action_steps <= horizon - n_obs_steps + 1, got "
+                f"{self.n_action_steps=}, {self.horizon=}, {self.n_obs_steps=}"
+            )
+        if self.normalizer_margin < 0 or math.isnan(self.normalizer_margin):
+            raise ValueError(f"normalizer_margin must be >= 0, got {self.normalizer_margin=}")
+        if self.obs_type == "rgb" and any(c > s for c, s in zip(self.crop_size, self.image_size)):
+            raise ValueError(f"crop_size must fit in image_size, got {self.crop_size=}, {self.image_size=}")
+        if isinstance(self.guidance, Mapping):
+            raise TypeError("guidance must be a GuidanceParams; use PolicyConfig.from_dict for mappings")
+
+    @property
+    def down_dims(self) -> tuple[int, ...]:
+        """The U-Net's channel widths."""
+        return UNET_PRESETS[self.unet_preset]
+
+    @property
+    def global_cond_dim(self) -> int:
+        """Size of the FiLM conditioning vector: To * (encoder feature + state)."""
+        return self.n_obs_steps * (self.encoder_dim + self.state_dim)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-JSON form."""
+        data = dataclasses.asdict(self)
+        data["image_size"] = list(self.image_size)
+        data["crop_size"] = list(self.crop_size)
+        return data
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> "PolicyConfig":
+        """Build from a mapping written by :meth:`to_dict`; unknown keys are an error."""
+        _check_known(cls, data)
+        values = dict(data)
+        if "guidance" in values:
+            values["guidance"] = GuidanceParams.from_dict(values["guidance"])
+        for name in ("image_size", "crop_size"):
+            if name in values:
+                values[name] = tuple(values[name])
+        return cls(**values)

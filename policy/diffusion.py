@@ -1,0 +1,367 @@
+"""The pure diffusion-policy model: loss, and guided sampling with history.
+
+Chi et al.'s CNN diffusion policy, conditioned (FiLM) on ``[encoder(obs_t) ; state_t]``
+over ``To`` steps, with the paper's cost guidance (Algorithms 1 and 2). One denoising step
+of :meth:`DiffusionPolicyModel.sample`, for each batch member:
+
+1. predict ``out = net(A_k, k, obs)`` (epsilon or clean sample);
+2. estimate the clean trajectory ``A_0|k`` (clipped to ``±(1 + margin)`` when the scheduler
+   clips, so the cost sees the same estimate the scheduler steps with);
+3. step with the diffusers scheduler (DDPM or DDIM) -> ``A_{k-1}``; every member draws its
+   initial noise and each ``z`` from its own generator, so members given the same seed
+   share them exactly;
+4. guide: ``A_{k-1} -= rho * g / s`` with ``g`` the world-frame gradient of the hinge cost
+   ``D`` (on ``A_k`` for ``noisy``, on ``A_0|k`` for ``clean``) with respect to ``A_k``
+   expressed in world units, ``s`` the normaliser's half-range (see docs/policy.md).
+
+Shapes: ``points (B, To, N, 3)`` or ``img (B, To, H, W, 3)``, ``state (B, To, Ds)``,
+``action (B, Ta, Da)``; everything passed in and returned is in world units.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from diffusers import DDIMScheduler, DDPMScheduler
+from torch import nn
+
+from .config import GuidanceParams, PolicyConfig
+from .encoders import build_encoder
+from .guidance import clip_per_waypoint, hinge_cost, hinge_cost_grad
+from .normalizer import LinearNormalizer
+from .unet import ConditionalUnet1D
+
+# Keys of observation and episode mappings.
+POINTS = "point_cloud"
+SCENE_POINTS = "scene_point_cloud"
+IMAGE = "img"
+STATE = "state"
+ACTION = "action"
+
+OBS_KEY = {"points": POINTS, "scene": SCENE_POINTS, "rgb": IMAGE}
+
+# A denoiser backend: (A_k (B, Ta, Da), timestep (B,), global_cond (B, G)) -> (B, Ta, Da).
+Denoiser = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
+
+
+def make_scheduler(config: PolicyConfig, kind: str, steps: int, *, clip_range: float) -> DDPMScheduler | DDIMScheduler:
+    """A diffusers scheduler of ``kind`` (ddpm|ddim) with ``steps`` inference steps already set."""
+    common = dict(
+        num_train_timesteps=config.num_train_timesteps,
+        beta_schedule=config.beta_schedule,
+        prediction_type=config.prediction_type,
+        clip_sample=config.clip_sample,
+        clip_sample_range=clip_range,
+    )
+    if kind == "ddpm":
+        scheduler: DDPMScheduler | DDIMScheduler = DDPMScheduler(variance_type="fixed_small", **common)
+    elif kind == "ddim":
+        scheduler = DDIMScheduler(set_alpha_to_one=True, steps_offset=0, **common)
+    else:
+        raise ValueError(f"scheduler must be 'ddpm' or 'ddim', got {kind!r}")
+    if steps > config.num_train_timesteps:
+        raise ValueError(f"steps must be <= num_train_timesteps={config.num_train_timesteps}, got {steps=}")
+    scheduler.set_timesteps(steps)
+    return scheduler
+
+
+@dataclass
+class SampleHistory:
+    """The denoising history of one :meth:`DiffusionPolicyModel.sample` call, world units.
+
+    Attributes:
+        timesteps: (K,) diffusion timestep of each denoising step, first to last.
+        a_k: (K, B, Ta, Da) the trajectory entering each step.
+        a0: (K, B, Ta, Da) the clean estimate A_0|k at each step.
+        cost: (K, B) hinge cost D of A_0|k under each member's q_star (NaN without obstacle).
+        guided: (K, B) whether the member was guided at that step.
+        guidance: per member, the GuidanceParams used (as dicts).
+        c_ob: (B, 3) the obstacle point used, or None.
+    """
+
+    timesteps: np.ndarray
+    a_k: np.ndarray
+    a0: np.ndarray
+    cost: np.ndarray
+    guided: np.ndarray
+    guidance: list[dict[str, Any]]
+    c_ob: np.ndarray | None
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-JSON form (nested lists)."""
+        return {
+            "timesteps": self.timesteps.tolist(),
+            "a_k": self.a_k.tolist(),
+            "a0": self.a0.tolist(),
+            "cost": [[None if np.isnan(c) else float(c) for c in row] for row in self.cost],
+            "guided": self.guided.tolist(),
+            "guidance": self.guidance,
+            "c_ob": None if self.c_ob is None else self.c_ob.tolist(),
+        }
+
+
+@dataclass
+class SampleResult:
+    """What :meth:`DiffusionPolicyModel.sample` returns: ``actions (B, Ta, Da)`` in world units."""
+
+    actions: np.ndarray
+    history: SampleHistory | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+class DiffusionPolicyModel(nn.Module):
+    """Encoder + FiLM U-Net + normalisers; ``compute_loss`` for training, ``sample`` for inference."""
+
+    def __init__(
+        self,
+        config: PolicyConfig,
+        *,
+        action_normalizer: LinearNormalizer,
+        state_normalizer: LinearNormalizer,
+        points_normalizer: LinearNormalizer | None = None,
+    ) -> None:
+        super().__init__()
+        if config.obs_type != "rgb" and points_normalizer is None:
+            raise ValueError(f"obs_type {config.obs_type!r} needs a points_normalizer")
+        self.config = config
+        self.encoder = build_encoder(config)
+        self.unet = ConditionalUnet1D(
+            config.action_dim,
+            config.global_cond_dim,
+            down_dims=config.down_dims,
+            kernel_size=config.kernel_size,
+            n_groups=config.n_groups,
+            step_embed_dim=config.step_embed_dim,
+        )
+        self.action_normalizer = action_normalizer
+        self.state_normalizer = state_normalizer
+        self.points_normalizer = points_normalizer if points_normalizer is not None else LinearNormalizer(
+            torch.zeros(3), torch.ones(3)
+        )
+        self.train_scheduler = make_scheduler(
+            config, "ddpm", config.num_train_timesteps, clip_range=action_normalizer.clip_range
+        )
+        self._schedulers: dict[tuple[str, int], DDPMScheduler | DDIMScheduler] = {}
+
+    # ----- observation -----
+    def encode_obs(self, obs: Mapping[str, Any]) -> torch.Tensor:
+        """FiLM conditioning ``(B, To * (F + Ds))`` from world-unit observations over ``To`` steps."""
+        cfg = self.config
+        key = OBS_KEY[cfg.obs_type]
+        if key not in obs or STATE not in obs:
+            raise KeyError(f"observation needs keys {key!r} and {STATE!r}, got {sorted(obs)}")
+        visual = torch.as_tensor(np.asarray(obs[key]) if not torch.is_tensor(obs[key]) else obs[key])
+        state = torch.as_tensor(obs[STATE], dtype=torch.float32)
+        b, to = state.shape[:2]
+        if to != cfg.n_obs_steps or visual.shape[:2] != (b, to):
+            raise ValueError(
+                f"observation must hold To={cfg.n_obs_steps} steps for every member: "
+                f"got {key} {tuple(visual.shape)} and state {tuple(state.shape)}"
+            )
+        flat = visual.reshape(b * to, *visual.shape[2:])  # (B*To, N, 3) or (B*To, H, W, 3)
+        if cfg.obs_type != "rgb":
+            flat = self.points_normalizer.normalize(flat.float())
+        features = self.encoder(flat).reshape(b, to, -1)  # (B, To, F)
+        state_n = self.state_normalizer.normalize(state)  # (B, To, Ds)
+        return torch.cat([features, state_n], dim=-1).reshape(b, -1)
+
+    # ----- training -----
+    def compute_loss(self, batch: Mapping[str, Any]) -> torch.Tensor:
+        """Denoising loss (MSE on epsilon or on the clean sample) for a batch with ``action (B, Ta, Da)``."""
+        cond = self.encode_obs(batch)
+        x0 = self.action_normalizer.normalize(torch.as_tensor(batch[ACTION], dtype=torch.float32))
+        noise = torch.randn_like(x0)
+        t = torch.randint(0, self.config.num_train_timesteps, (x0.shape[0],), device=x0.device)
+        noisy = self.train_scheduler.add_noise(x0, noise, t)
+        pred = self.unet(noisy, t, cond)
+        target = noise if self.config.prediction_type == "epsilon" else x0
+        return F.mse_loss(pred, target)
+
+    # ----- sampling -----
+    def scheduler(self, kind: str, steps: int) -> DDPMScheduler | DDIMScheduler:
+        """The (cached) inference scheduler of ``kind`` with ``steps`` steps."""
+        key = (kind, steps)
+        if key not in self._schedulers:
+            self._schedulers[key] = make_scheduler(
+                self.config, kind, steps, clip_range=self.action_normalizer.clip_range
+            )
+        return self._schedulers[key]
+
+    def clean_estimate(self, a_k: torch.Tensor, out: torch.Tensor, t: int) -> torch.Tensor:
+        """``A_0|k`` (normalised) from the network output, clipped as the scheduler clips."""
+        if self.config.prediction_type == "epsilon":
+            abar = self.train_scheduler.alphas_cumprod[t]
+            x0 = (a_k - (1 - abar).sqrt() * out) / abar.sqrt()
+        else:
+            x0 = out
+        if self.config.clip_sample:
+            r = self.action_normalizer.clip_range
+            x0 = x0.clamp(-r, r)
+        return x0
+
+    def sample(
+        self,
+        obs: Mapping[str, Any],
+        *,
+        guidance: GuidanceParams | Sequence[GuidanceParams | None] | None = None,
+        c_ob: np.ndarray | torch.Tensor | None = None,
+        seed: int | Sequence[int] | None = None,
+        return_history: bool = False,
+        denoiser: Denoiser | None = None,
+        cond: torch.Tensor | None = None,
+    ) -> SampleResult:
+        """Draw ``B`` action trajectories, each member with its own guidance.
+
+        Args:
+            obs: world-unit observation with ``To`` steps per member (see module docstring).
+            guidance: one GuidanceParams for all members, or one per member (None = unguided).
+                All members must share ``scheduler`` and ``steps``; the first member's are used.
+                Default: the config's guidance with mode ``none``.
+            c_ob: closest obstacle point, (3,) for all or (B, 3); needed when any member is guided.
+            seed: one int (every member shares A_T and every z), one per member, or None (random).
+            return_history: also return the :class:`SampleHistory`.
+            denoiser: inference backend for steps that need no network gradient (default torch).
+            cond: precomputed conditioning from :meth:`encode_obs` (skips the encoder).
+
+        Returns:
+            :class:`SampleResult` with ``actions (B, Ta, Da)`` in world units.
+        """
+        cfg = self.config
+        if cond is None:
+            with torch.no_grad():
+                cond = self.encode_obs(obs)
+        b = cond.shape[0]
+        params = self._member_guidance(guidance, b)
+        kind, steps = params[0].scheduler, params[0].steps
+        scheduler = self.scheduler(kind, steps)
+        c_ob_t = self._member_c_ob(c_ob, b, params)
+        gens = self._generators(seed, b)
+
+        norm = self.action_normalizer
+        s = norm.half_range  # (Da,)
+        q_star = torch.tensor([p.q_star for p in params])
+        xy_only = torch.tensor([p.xy_only for p in params])
+        rho = torch.tensor([p.rho for p in params])
+        clip = torch.tensor([p.clip if p.clip is not None else float("inf") for p in params])
+        is_clean = torch.tensor([p.mode == "clean" for p in params])
+        is_noisy = torch.tensor([p.mode == "noisy" for p in params])
+        exact = torch.tensor([p.mode == "clean" and p.grad == "exact" for p in params])
+        net = denoiser if denoiser is not None else self.unet
+
+        shape = (b, cfg.horizon, cfg.action_dim)
+        a_k = torch.cat([torch.randn((1, *shape[1:]), generator=g) for g in gens])  # A_T, (B, Ta, Da)
+        timesteps = [int(t) for t in scheduler.timesteps]
+        hist_ak, hist_a0, hist_cost, hist_guided = [], [], [], []
+        for i, t in enumerate(timesteps):
+            guided = torch.tensor([p.guides_step(i, len(timesteps)) for p in params])
+            need_graph = bool((guided & exact).any())
+            t_batch = torch.full((b,), t, dtype=torch.long)
+            # 1. predict
+            if need_graph:
+                a_in = a_k.detach().requires_grad_(True)
+                with torch.enable_grad():
+                    out = self.unet(a_in, t_batch, cond)
+                    x0 = self.clean_estimate(a_in, out, t)
+            else:
+                a_in = a_k
+                with torch.no_grad():
+                    out = net(a_k, t_batch, cond)
+                    x0 = self.clean_estimate(a_k, out, t)
+            # 2. clean estimate in world units, and its cost
+            x0_world = norm.unnormalize(x0.detach())
+            # 3. scheduler step (each member's z from its own generator)
+            with torch.no_grad():
+                a_prev = scheduler.step(out.detach(), t, a_k.detach(), generator=gens).prev_sample
+            # 4. guidance
+            if bool(guided.any()):
+                g = torch.zeros(shape)
+                pos_noisy = norm.unnormalize(a_k.detach())[..., :3]
+                g_noisy = hinge_cost_grad(pos_noisy, c_ob_t, q_star, xy_only)
+                g_clean = hinge_cost_grad(x0_world[..., :3], c_ob_t, q_star, xy_only)
+                g[..., :3] = torch.where(is_noisy[:, None, None], g_noisy, g[..., :3])
+                cheap_factor = 1.0
+                if cfg.prediction_type == "epsilon":
+                    cheap_factor = 1.0 / float(self.train_scheduler.alphas_cumprod[t].sqrt())
+                use_cheap = is_clean & ~exact
+                g[..., :3] = torch.where(use_cheap[:, None, None], g_clean * cheap_factor, g[..., :3])
+                if need_graph:
+                    v = torch.zeros(shape)
+                    v[..., :3] = g_clean * s[:3]  # dD/dx0 in normalised units
+                    v = v * (guided & exact).to(v.dtype)[:, None, None]
+                    (vjp,) = torch.autograd.grad(x0, a_in, grad_outputs=v)
+                    g = torch.where(exact[:, None, None], vjp / s, g)  # gradient w.r.t. A_k in world units
+                g = clip_per_waypoint(g, clip) * (rho * guided.to(g.dtype))[:, None, None]
+                a_prev = a_prev - g / s  # a world displacement of -rho * g
+            if return_history:
+                hist_ak.append(norm.unnormalize(a_k.detach()).numpy())
+                hist_a0.append(x0_world.numpy())
+                if c_ob_t is None:
+                    hist_cost.append(np.full(b, np.nan))
+                else:
+                    hist_cost.append(hinge_cost(x0_world[..., :3], c_ob_t, q_star, xy_only).numpy())
+                hist_guided.append(guided.numpy())
+            a_k = a_prev.detach()
+
+        actions = norm.unnormalize(a_k).numpy()
+        history = None
+        if return_history:
+            history = SampleHistory(
+                timesteps=np.asarray(timesteps),
+                a_k=np.stack(hist_ak),
+                a0=np.stack(hist_a0),
+                cost=np.stack(hist_cost),
+                guided=np.stack(hist_guided),
+                guidance=[p.to_dict() for p in params],
+                c_ob=None if c_ob_t is None else c_ob_t.numpy(),
+            )
+        return SampleResult(actions=actions, history=history)
+
+    # ----- helpers of sample -----
+    def _member_guidance(self, guidance: Any, b: int) -> list[GuidanceParams]:
+        default = self.config.guidance.replace(mode="none")
+        if guidance is None:
+            return [default] * b
+        if isinstance(guidance, GuidanceParams):
+            return [guidance] * b
+        params = [p if p is not None else default for p in guidance]
+        if len(params) != b:
+            raise ValueError(f"guidance holds {len(params)} members but the observation batch has {b}")
+        first = params[0]
+        for p in params:
+            if (p.scheduler, p.steps) != (first.scheduler, first.steps):
+                raise ValueError(
+                    "all members of one sample batch share the scheduler and steps; got "
+                    f"{first.scheduler}-{first.steps} and {p.scheduler}-{p.steps}"
+                )
+        if any(p is None for p in guidance):
+            params = [p.replace(scheduler=first.scheduler, steps=first.steps) for p in params]
+        return params
+
+    @staticmethod
+    def _member_c_ob(c_ob: Any, b: int, params: list[GuidanceParams]) -> torch.Tensor | None:
+        if c_ob is None:
+            if any(p.active for p in params):
+                raise ValueError("guided sampling needs c_ob, the closest obstacle point (3,) or (B, 3)")
+            return None
+        c = torch.as_tensor(np.asarray(c_ob, dtype=np.float32))
+        if c.shape == (3,):
+            c = c.expand(b, 3)
+        if c.shape != (b, 3) or not torch.isfinite(c).all():
+            raise ValueError(f"c_ob must be finite with shape (3,) or ({b}, 3), got {tuple(c.shape)}")
+        return c.contiguous()
+
+    @staticmethod
+    def _generators(seed: int | Sequence[int] | None, b: int) -> list[torch.Generator]:
+        if seed is None:
+            seeds = torch.randint(0, 2**62, (b,)).tolist()
+        elif isinstance(seed, (int, np.integer)):
+            seeds = [int(seed)] * b
+        else:
+            seeds = [int(x) for x in seed]
+            if len(seeds) != b:
+                raise ValueError(f"seed holds {len(seeds)} values but the batch has {b} members")
+        return [torch.Generator().manual_seed(x) for x in seeds]

@@ -1,0 +1,184 @@
+"""Training: AdamW, cosine schedule with warm-up, EMA of weights, seeded; log, plot, checkpoint.
+
+Hyper-parameters follow diffusion_policy: AdamW (lr 1e-4, betas 0.95/0.999, weight decay
+1e-6), cosine decay after a linear warm-up, EMA with decay ``1 - (1 + step)^-0.75``
+capped at 0.9999. ``train`` writes into ``run_dir``: ``checkpoint/`` (EMA weights),
+``log.jsonl`` (one line per epoch), ``loss.png`` and returns the checkpoint folder.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+from .checkpoint import save_checkpoint
+from .config import PolicyConfig
+from .dataset import Episode, WindowSampler, stack_key, validate_episodes
+from .diffusion import ACTION, OBS_KEY, STATE, DiffusionPolicyModel
+from .normalizer import LinearNormalizer
+
+
+class EMA:
+    """Exponential moving average of a model's weights (diffusion_policy's schedule)."""
+
+    def __init__(self, model: nn.Module, *, power: float = 0.75, max_decay: float = 0.9999) -> None:
+        self.model = copy.deepcopy(model).eval().requires_grad_(False)
+        self.power, self.max_decay, self.step = power, max_decay, 0
+
+    def decay(self) -> float:
+        """Current decay: ``1 - (1 + step)^-power``, clipped to ``[0, max_decay]``."""
+        return float(min(max(1 - (1 + self.step) ** -self.power, 0.0), self.max_decay))
+
+    @torch.no_grad()
+    def update(self, model: nn.Module) -> None:
+        """Blend ``model``'s parameters into the average (buffers are copied)."""
+        d = self.decay()
+        for ema_p, p in zip(self.model.parameters(), model.parameters()):
+            ema_p.mul_(d).add_(p.detach(), alpha=1 - d)
+        for ema_b, b in zip(self.model.buffers(), model.buffers()):
+            ema_b.copy_(b)
+        self.step += 1
+
+
+def cosine_with_warmup(warmup: int, total: int) -> Callable[[int], float]:
+    """Learning-rate factor: linear 0 -> 1 over ``warmup`` steps, then cosine 1 -> 0 at ``total``."""
+
+    def factor(step: int) -> float:
+        if step < warmup:
+            return (step + 1) / max(1, warmup)
+        progress = (step - warmup) / max(1, total - warmup)
+        return 0.5 * (1 + math.cos(math.pi * min(1.0, progress)))
+
+    return factor
+
+
+def build_model(episodes: Sequence[Episode], config: PolicyConfig) -> DiffusionPolicyModel:
+    """A fresh model whose normalisers are fitted to ``episodes``."""
+    key = OBS_KEY[config.obs_type]
+    points_norm = None
+    if config.obs_type != "rgb":
+        points_norm = LinearNormalizer.fit(stack_key(episodes, key))
+    return DiffusionPolicyModel(
+        config,
+        action_normalizer=LinearNormalizer.fit(stack_key(episodes, ACTION), margin=config.normalizer_margin),
+        state_normalizer=LinearNormalizer.fit(stack_key(episodes, STATE)),
+        points_normalizer=points_norm,
+    )
+
+
+def _plot_loss(log: list[dict[str, Any]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.2), dpi=100)
+    ax.plot([r["epoch"] for r in log], [r["loss"] for r in log], marker=".")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("training loss (MSE)")
+    ax.set_yscale("log")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def train(
+    episodes: Sequence[Episode],
+    config: PolicyConfig,
+    run_dir: str | Path,
+    *,
+    epochs: int = 100,
+    batch_size: int = 64,
+    seed: int = 0,
+    lr: float = 1e-4,
+    warmup_steps: int = 500,
+    weight_decay: float = 1e-6,
+    fp16_weights: bool = False,
+    progress: bool = True,
+    threads: int | None = None,
+) -> Path:
+    """Train a diffusion policy on ``episodes`` and write the run into ``run_dir``.
+
+    Args:
+        episodes: mappings of arrays: ``point_cloud (T, N, 3)`` world-frame object cloud (or
+            ``scene_point_cloud (T, M, 3)`` / ``img (T, H, W, 3)`` uint8 per ``config.obs_type``),
+            ``state (T, 10)``, ``action (T, 10)``.
+        config: model configuration (its ``task`` and ``guidance`` go into the checkpoint).
+        run_dir: output folder (created).
+        epochs: passes over all windows.
+        batch_size: windows per optimiser step.
+        seed: seeds numpy and torch (weights, noise, batches, augmentation).
+        lr: peak learning rate of AdamW.
+        warmup_steps: linear warm-up steps before the cosine decay.
+        weight_decay: AdamW weight decay.
+        fp16_weights: store the checkpoint's weights as float16.
+        progress: show a tqdm bar with the loss.
+        threads: torch CPU threads (None = leave as is).
+
+    Returns:
+        The checkpoint folder (``run_dir / "checkpoint"``), loadable with ``load_policy``.
+    """
+    from tqdm import tqdm
+
+    if epochs < 1 or batch_size < 1:
+        raise ValueError(f"need epochs >= 1 and batch_size >= 1, got {epochs=}, {batch_size=}")
+    key = OBS_KEY[config.obs_type]
+    validate_episodes(episodes, key, config.state_dim, config.action_dim)
+    if threads is not None:
+        torch.set_num_threads(threads)
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+
+    model = build_model(episodes, config).train()
+    sampler = WindowSampler(
+        episodes, visual_key=key, n_obs_steps=config.n_obs_steps, horizon=config.horizon,
+        n_action_steps=config.n_action_steps, point_jitter=config.point_jitter, point_rot_z=config.point_rot_z,
+    )
+    steps_per_epoch = max(1, math.ceil(len(sampler) / batch_size))
+    total = epochs * steps_per_epoch
+    optim = torch.optim.AdamW(model.parameters(), lr=lr, betas=(0.95, 0.999), weight_decay=weight_decay)
+    sched = torch.optim.lr_scheduler.LambdaLR(optim, cosine_with_warmup(min(warmup_steps, total // 10), total))
+    ema = EMA(model)
+    augment = config.point_jitter > 0 or config.point_rot_z > 0
+
+    log: list[dict[str, Any]] = []
+    log_path = run_dir / "log.jsonl"
+    log_path.write_text("")
+    bar = tqdm(range(epochs), desc="train", disable=not progress)
+    t0 = time.perf_counter()
+    for epoch in bar:
+        order = rng.permutation(len(sampler))
+        losses = []
+        for s in range(steps_per_epoch):
+            batch = sampler.batch(order[s * batch_size : (s + 1) * batch_size], rng if augment else None)
+            loss = model.compute_loss({k: torch.as_tensor(v) for k, v in batch.items()})
+            optim.zero_grad(set_to_none=True)
+            loss.backward()
+            optim.step()
+            sched.step()
+            ema.update(model)
+            losses.append(loss.item())
+        record = {"epoch": epoch, "loss": float(np.mean(losses)), "lr": sched.get_last_lr()[0],
+                  "ema_decay": ema.decay(), "seconds": round(time.perf_counter() - t0, 3)}
+        log.append(record)
+        with log_path.open("a") as fh:
+            fh.write(json.dumps(record) + "\n")
+        bar.set_postfix(loss=f"{record['loss']:.4f}")
+    _plot_loss(log, run_dir / "loss.png")
+    summary = {"epochs": epochs, "batch_size": batch_size, "seed": seed, "windows": len(sampler),
+               "episodes": len(episodes), "final_loss": log[-1]["loss"], "seconds": log[-1]["seconds"]}
+    return save_checkpoint(ema.model, run_dir / "checkpoint", fp16=fp16_weights, extra={"training": summary})
+
+
+__all__ = ["train", "build_model", "EMA", "cosine_with_warmup"]
