@@ -1,0 +1,71 @@
+"""From a rendered frame to the clouds the policy sees.
+
+Segmentation comes from the renderer's per-pixel body ids (the simulated stand-in for
+the paper's GroundingDINO + SAM + Cutie masks), back-projected through the calibrated
+camera. The object-centric cloud holds the points of the named objects only, cropped to
+the workspace and farthest-point sampled with open3d to exactly ``N`` points. An object
+seen by fewer than ``N`` pixels (a cube at 120x120 covers tens of pixels, and open3d's
+sampler raises then) is padded by repeating its points, and the real count is reported.
+A fully occluded object yields no points (count 0); the environment then keeps the last
+visible cloud so the policy's input stays finite and the count tells the truth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import open3d as o3d
+
+
+@dataclass(frozen=True)
+class CropBox:
+    low: tuple[float, float, float] = (-0.1, -0.7, -0.02)
+    high: tuple[float, float, float] = (1.1, 0.7, 0.9)
+
+    def mask(self, points: np.ndarray) -> np.ndarray:
+        return np.all((points >= self.low) & (points <= self.high), axis=1)
+
+
+WORKSPACE = CropBox()
+# The scene cloud (DP3 baseline) drops the table top itself.
+SCENE_BOX = CropBox(low=(0.0, -0.7, 0.004), high=(1.1, 0.7, 0.9))
+
+
+def farthest_point_sample(points: np.ndarray, n: int) -> tuple[np.ndarray, int]:
+    """Exactly ``n`` points from ``points`` (M, 3) and the number of distinct real points.
+
+    M >= n: open3d's farthest-point sampling (deterministic: it starts at the first point).
+    0 < M < n: all M points, then repeats of them in a fixed cycle to fill n rows.
+    M == 0: ``n`` zeros and count 0.
+    """
+    m = len(points)
+    if m == 0:
+        return np.zeros((n, 3), np.float32), 0
+    if m <= n:
+        idx = np.arange(n) % m
+        return points[idx].astype(np.float32), m
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points.astype(np.float64)))
+    sampled = np.asarray(cloud.farthest_point_down_sample(n).points, dtype=np.float32)
+    return sampled, n
+
+
+def segment_points(
+    depth: np.ndarray,
+    segmentation: np.ndarray,
+    backproject,
+    body_ids: list[int],
+    *,
+    crop: CropBox = WORKSPACE,
+) -> np.ndarray:
+    """World points (M, 3) of the pixels belonging to any of ``body_ids``, cropped."""
+    mask = np.isin(segmentation, body_ids)
+    pts = backproject(depth, mask)
+    return pts[crop.mask(pts)]
+
+
+def scene_points(depth: np.ndarray, segmentation: np.ndarray, backproject, n: int) -> np.ndarray:
+    """The whole scene in the workspace box, table top removed, sampled to ``n`` (DP3)."""
+    pts = backproject(depth, segmentation >= 0)
+    pts = pts[SCENE_BOX.mask(pts)]
+    return farthest_point_sample(pts, n)[0]
