@@ -94,7 +94,8 @@ class ObjectSpec:
         scale: Multiplies every length (mesh files too); default mass scales with its cube.
         mass: kg; ``None`` takes the category's default.
         static: Fixed in the world (pybullet mass 0); ``None`` takes the category's default
-            (drawer cabinet, button and table are static, everything else dynamic).
+            (drawer cabinet, button and table are static, everything else dynamic) and is
+            replaced by that bool on construction, so ``spec.static`` is always a bool.
         mesh_path: An OBJ/STL/PLY/OFF/glTF file to load instead of a procedural mesh; the
             category (``"mesh"`` or a real one) labels it.
         collision: ``auto`` (primitives for built-ins; for mesh files: concave when static,
@@ -147,6 +148,9 @@ class ObjectSpec:
         if self.collision == "concave" and not self.is_static:
             raise ValueError(f"{self.name}: collision='concave' needs static=True (pybullet "
                              "collides concave triangle meshes only on static bodies); use 'vhacd'")
+        if self.static is None:  # resolve the category default once (``spec.static`` is a bool)
+            default = self.mesh_path is None and CATEGORY_TABLE[self.category].static
+            object.__setattr__(self, "static", default)
         geometry(self)  # builds (cached) so inconsistent sizes fail here, with the builder's message
 
     # Derived values.
@@ -169,8 +173,9 @@ class ObjectSpec:
 
     @property
     def is_static(self) -> bool:
+        """Whether the body is fixed (``static`` resolved; kept for readability)."""
         if self.static is not None:
-            return self.static
+            return bool(self.static)
         return self.mesh_path is None and CATEGORY_TABLE[self.category].static
 
     @property
@@ -436,13 +441,31 @@ def _quat_xyzw(matrix: np.ndarray) -> list[float]:
 _MAX_ARRAY_SHAPES = 16
 
 
+# pybullet pads convex-hull shapes by a collision margin (measured: a hull bottle rests
+# 0.99 mm above the ground plane; native boxes and cylinders rest at 0). Solid hulls are
+# inset by it so that they touch where their meshes do; compound walls (over 16 parts,
+# written as hulls) keep the padding, so vessels stand 1 mm high.
+_HULL_MARGIN = 0.001
+
+
+def _inset(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+    """``mesh`` scaled about its bounding-box centre so each side moves in by the margin."""
+    lo, hi = mesh.bounds
+    ext = hi - lo
+    factor = np.where(ext > 4 * _HULL_MARGIN, (ext - 2 * _HULL_MARGIN) / np.maximum(ext, 1e-12), 1.0)
+    centre = (lo + hi) / 2
+    return trimesh.Trimesh((mesh.vertices - centre) * factor + centre, mesh.faces, process=False)
+
+
 def _compound_obj(prims: Sequence[Primitive], offset: np.ndarray) -> str:
     """Write ``prims`` (shifted by ``offset``) as a multi-object OBJ of convex parts."""
     parts: list[trimesh.Trimesh] = []
     for prim in prims:
         if prim.decompose:
-            parts.extend(part.copy() for part in decompose(prim.mesh))
+            parts.extend(_inset(part) for part in decompose(prim.mesh))
         else:
+            # Thin walls keep the margin's padding: insetting a 6 mm wall to 4 mm lets 4 mm
+            # balls dropped from 0.2 m tunnel through a bowl's floor at 240 Hz (measured).
             parts.append(prim.to_trimesh())
     lines, base = [], 1
     for i, part in enumerate(parts):
@@ -484,7 +507,7 @@ def _collision_shape(client: int, prims: Sequence[Primitive], offset: np.ndarray
             entries.append({**base, "shapeType": kind, "radius": prim.radius, "length": prim.length})
         else:
             entries.append({**base, "shapeType": p.GEOM_MESH,
-                            "fileName": _obj_file(prim.mesh.convex_hull)})
+                            "fileName": _obj_file(_inset(prim.mesh.convex_hull))})
     if len(entries) == 1:
         e = entries[0]
         kwargs = {k: e[k] for k in ("halfExtents", "radius", "fileName") if k in e}

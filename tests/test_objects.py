@@ -122,6 +122,7 @@ def test_spec_round_trips_through_json(tmp_path):
         data = json.loads(json.dumps(spec.to_dict()))
         again = ObjectSpec.from_dict(data)
         assert again.to_dict() == data
+        assert again == ObjectSpec.from_dict(spec.to_dict())
         assert again.dims == spec.dims and again.mass_kg == spec.mass_kg
         assert again.is_static == spec.is_static
         np.testing.assert_array_equal(object_mesh(again).vertices, object_mesh(spec).vertices)
@@ -171,6 +172,21 @@ def test_bowl_is_hollow(client):
     pos, _ = ball.pose(client)
     assert pos[2] < d["height"] / 3
     assert np.hypot(pos[0] - 0.5, pos[1]) < d["bottom_radius"]
+
+
+def test_a_single_convex_hull_would_fill_the_bowl(client):
+    # Why the compound collision matters: the hull option makes the bowl solid.
+    spec = ObjectSpec("bowl", "bowl", "red", collision="hull")
+    bowl = spawn(client, spec, [0.5, 0.0, 0.0])
+    hit = p.rayTest([0.5, 0, 0.3], [0.5, 0, -0.1], physicsClientId=client)[0]
+    assert hit[0] == bowl.body_id and hit[3][2] == pytest.approx(spec.dims["height"], abs=0.002)
+
+
+def test_category_defaults_resolve_static():
+    assert ObjectSpec("d", "drawer").static is True
+    assert ObjectSpec("b", "bowl").static is False
+    assert ObjectSpec("b", "bowl", static=True).static is True
+    assert ObjectSpec("t", "table").to_dict()["static"] is True
 
 
 @pytest.mark.parametrize("radius", [0.008, 0.004])
