@@ -69,7 +69,7 @@ PREPOSITIONS: frozenset[str] = frozenset(
 # Generic heads that take their category from context ("the red one", "the object").
 GENERIC_HEADS: frozenset[str] = frozenset(
     {"one", "ones", "thing", "things", "object", "objects", "item", "items", "target",
-     "targets"}
+     "targets", "others", "rest"}
 )
 PRONOUNS: frozenset[str] = frozenset(
     {"it", "them", "they", "this", "that", "those", "these", "itself", "me", "you", "i",
@@ -163,8 +163,8 @@ CATEGORY_GLOSSES: dict[str, str] = {
     "tape": "a roll of adhesive tape",
     "drawer": "a drawer of a cabinet",
     "brush": "a brush with bristles",
-    "cube": "a small cube",
-    "button": "a push button",
+    "cube": "a small cube-shaped block",
+    "button": "a push button switch",
     "bin": "a waste bin",
     "plate": "a dinner plate",
     "can": "a metal can",

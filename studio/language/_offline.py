@@ -35,6 +35,7 @@ SURE_MATCH: float = 0.75   # a head this close to a category is taken without co
 WEAK_MATCH: float = 0.50   # from here to SURE_MATCH a match is taken with a warning
 BARE_MATCH: float = 0.80   # a head without determiner or preposition must be this close
 SKILL_MATCH: float = 0.45  # the best skill must be at least this close to the sentence
+SKILL_MATCH_NAMED: float = 0.35  # ... or this close when the sentence names its targets
 CATEGORY_BONUS: float = 0.15  # skill score bonus when its targets cover the named categories
 
 _MODIFIER_KINDS = frozenset({"det", "quant", "color", "shade", "dir", "nearest", "farthest", "middle", "ord"})
@@ -299,7 +300,8 @@ def _name_head(chunk: _Chunk, index: _CategoryIndex, scene: Scene) -> Mention | 
         m.before, m.after = [], []
         return m
     if generic:
-        m.text, m.category = generic[-1].text, None
+        m.text, m.category, m.before, m.after = generic[-1].text, None, list(words), []
+        m.plural = m.plural or generic[-1].text.endswith("s")
         return m
     return None
 
@@ -354,19 +356,33 @@ def _roles(items: list, found: dict[int, Mention]) -> list[str]:
 
 
 def _mark_before(items: list, found: dict[int, Mention], roles: list[str], pos: int) -> None:
-    """'the kettle and the box are in the way': mark the phrases just before the cue."""
+    """'the kettle and the box are in the way': mark the phrases just before the cue.
+
+    A singular cue ("is in the way") marks one phrase; a list runs over "and", "or" and
+    commas, and stops at a phrase that belongs to a preposition of the main clause
+    ("into the pan, the kettle is in the way"), unless it is the first ("with the kettle
+    in the way").
+    """
+    singular_cue = items[pos].text.split()[0] in ("is", "as") and "obstacles" not in items[pos].text
+    marked = 0
     for back in range(pos - 1, -1, -1):
         item = items[back]
         if back in found and not found[back].modifier_only:
+            if roles[back] == "landmark":
+                continue
+            before = items[back - 1] if back > 0 else None
+            after_prep = isinstance(before, Token) and before.kind == "prep"
+            if after_prep and marked:
+                break
             if roles[back] == "target":
                 roles[back] = "obstacle"
+            marked += 1
+            if singular_cue or after_prep:
+                break
         elif isinstance(item, Token) and (item.text in (",", "and", "or") or item.kind == "rel"):
             continue
-        elif isinstance(item, _Chunk) and item.words in (["is"], ["are"]):
+        elif isinstance(item, _Chunk) and (item.words in (["is"], ["are"]) or back in found):
             continue
-        elif back in found or (back + 1 < len(items) and isinstance(items[back + 1], Token)
-                               and items[back + 1].kind == "rel"):
-            continue  # a landmark's owner, or modifiers
         else:
             break
 
@@ -483,7 +499,8 @@ def _choose_skill(analysis: _Analysis, text: str, skill_index: _SkillIndex, scen
         feasible = sum(c in present for c in s.targets) / len(s.targets)
         scores.append(sim + CATEGORY_BONUS * cover + 0.05 * feasible)
     best = int(np.argmax(scores))
-    if sims[best] < SKILL_MATCH:
+    covered = bool(named) and named <= set(skills[best].targets)
+    if sims[best] < SKILL_MATCH and not (covered and sims[best] >= SKILL_MATCH_NAMED):
         shown = text if len(text) <= 60 else text[:57] + "..."
         raise ParseError(f"no skill matches {shown!r}; skills: {', '.join(s.name for s in skills)}")
     return skills[best]
@@ -619,6 +636,10 @@ class OfflineParser:
 
 
 def _plan_for(skill: Skill, analysis: _Analysis, scene: Scene, allowed: Sequence[Skill]) -> Plan:
+    absent = [c for c in dict.fromkeys(skill.targets) if not scene.of_category(c)]
+    if absent:
+        raise ParseError(f"skill {skill.name} needs {' and '.join('a ' + c for c in absent)}, and the scene has "
+                         f"none; the scene has {scene.names_text()}")
     warnings: list[str] = []
     for m in analysis.mentions:
         if not m.unknown and m.category and m.similarity < SURE_MATCH and m.name is None:
@@ -664,10 +685,13 @@ def _pick_targets(skill: Skill, analysis: _Analysis, scene: Scene, excluded: set
 
 def _pick_obstacles(analysis: _Analysis, scene: Scene, targets: set[str], warnings: list[str]) -> list[str]:
     obstacles: list[str] = []
+    target_categories = sorted({scene.get(t).category for t in targets})  # type: ignore[union-attr]
     for m in analysis.mentions:
         if m.role != "obstacle" or m.unknown:
             continue
-        found = _ground(m, scene, None, targets)
+        # "the others", "the other ones": the other objects of the targets' categories.
+        others = m.category is None and (m.text in ("others", "rest") or "other" in m.before)
+        found = _ground(m, scene, target_categories if others else None, targets)
         if not found:
             warnings.append(f"'{m.label}' names only a target; nothing more to avoid")
             continue
