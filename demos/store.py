@@ -117,9 +117,16 @@ def _chunk_rows(row_shape: tuple[int, ...], dtype: np.dtype) -> int:
     return int(max(1, min(_TARGET_CHUNK_BYTES // row_bytes, 1 << 16)))
 
 
+def _numpy_default(value: Any) -> Any:
+    if isinstance(value, (np.generic, np.ndarray)):
+        return value.tolist()
+    raise TypeError(f"{type(value).__name__} is not JSON")
+
+
 def _check_json(path: Path, meta: Mapping[str, Any]) -> dict[str, Any]:
+    """A plain-JSON copy of ``meta`` (numpy scalars and arrays become numbers and lists)."""
     try:
-        return json.loads(json.dumps(dict(meta), allow_nan=False))
+        return json.loads(json.dumps(dict(meta), allow_nan=False, default=_numpy_default))
     except (TypeError, ValueError) as exc:
         bad = [k for k, v in meta.items() if not _json_ok(v)]
         raise StoreError(
@@ -129,7 +136,7 @@ def _check_json(path: Path, meta: Mapping[str, Any]) -> dict[str, Any]:
 
 def _json_ok(value: Any) -> bool:
     try:
-        json.dumps(value, allow_nan=False)
+        json.dumps(value, allow_nan=False, default=_numpy_default)
         return True
     except (TypeError, ValueError):
         return False
@@ -377,8 +384,8 @@ class DemoStore:
                 arrays[name] = value.astype(arr.dtype)
         return arrays
 
-    def delete(self, index: int) -> None:
-        """Remove episode ``index`` atomically: the store shows it or it does not, never half."""
+    def delete(self, index: int) -> int:
+        """Remove episode ``index`` atomically (the store shows it or not, never half); return its index."""
         self._check_writable()
         i = self._index(index)
         n = len(self)
@@ -390,6 +397,7 @@ class DemoStore:
             self._recover()
         else:
             self._rewrite_without(i)
+        return i
 
     def _rewrite_without(self, index: int) -> None:
         tmp = self.path.parent / f".{self.path.name}.rewrite-{uuid.uuid4().hex[:12]}"

@@ -1,0 +1,112 @@
+"""`lan-o3dp train`: read a demonstration store, train the policy, write the run folder.
+
+    lan-o3dp train --task pick_and_lift --demos demos/pick.zarr --out runs/pick \
+        [--epochs 100 --encoder mlp_residual --prediction epsilon --obs points --batch-size 64 --seed 0]
+
+The store adapter lives here because ``policy`` knows nothing of files and ``demos``
+nothing of the policy: the episodes of ``--task`` are read as arrays (the visual key of
+``--obs``, ``state``, ``action``) and handed to :func:`policy.train`, which writes
+``RUN_DIR/checkpoint`` (safetensors + JSON), ``log.jsonl`` and ``loss.png``. This command
+adds ``RUN_DIR/demos.json``: which store and which episodes the run was trained on.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+from studio.cli import CliError, add_json_flag, emit
+
+# --obs value -> the store's data key it trains on.
+VISUAL_KEYS = {"points": "point_cloud", "scene": "scene_point_cloud", "rgb": "img"}
+
+
+def read_episodes(path: str | Path, task: str, obs: str) -> tuple[list[dict[str, Any]], list[int], dict[str, Any]]:
+    """The store's episodes of ``task`` as arrays for ``--obs``; also their indices and the store's info.
+
+    Raises:
+        CliError: no such store, no episode of ``task``, or the visual key is not stored.
+    """
+    from demos.store import ACTION, STATE, DemoStore, StoreError
+
+    try:
+        store = DemoStore.open(path)
+        info = store.info()
+        visual = VISUAL_KEYS[obs]
+        if visual not in info["keys"]:
+            hint = " (collect without --no-scene-cloud)" if obs == "scene" else ""
+            raise CliError(f"{store.path} has no data/{visual} for --obs {obs}{hint}; it has {sorted(info['keys'])}")
+        indices = [i for i, r in enumerate(store.records()) if r.get("task") == task]
+        if not indices:
+            raise CliError(f"{store.path} holds no episode of task {task!r}; it holds {info['tasks'] or 'no episodes'}")
+        episodes = [store.episode(i, keys=[visual, STATE, ACTION]).data for i in indices]
+    except StoreError as exc:
+        raise CliError(str(exc)) from None
+    return episodes, indices, info
+
+
+def _train(args: argparse.Namespace) -> int:
+    import policy
+
+    if args.epochs < 1 or args.batch_size < 1:
+        raise CliError(f"--epochs and --batch-size must be at least 1, got {args.epochs} and {args.batch_size}")
+    episodes, indices, info = read_episodes(args.demos, args.task, args.obs)
+    visual = episodes[0][VISUAL_KEYS[args.obs]]
+    shape: dict[str, Any] = {"image_size": tuple(visual.shape[1:3])} if args.obs == "rgb" else {"n_points": visual.shape[1]}
+    encoder = args.encoder or ("resnet18" if args.obs == "rgb" else "mlp_residual")
+    try:
+        config = policy.PolicyConfig(
+            obs_type=args.obs, encoder=encoder, prediction_type=args.prediction, unet_preset=args.preset,
+            task=args.task, **shape,
+        )
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    run_dir = Path(args.out)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    provenance = {"store": info["path"], "task": args.task, "episodes": indices,
+                  "steps": int(sum(len(e["action"]) for e in episodes)), "obs": args.obs}
+    (run_dir / "demos.json").write_text(json.dumps(provenance, indent=2))
+    try:
+        checkpoint = policy.train(
+            episodes, config, run_dir, epochs=args.epochs, batch_size=args.batch_size, seed=args.seed,
+            lr=args.lr, progress=not args.no_progress,
+        )
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    log = [json.loads(line) for line in (run_dir / "log.jsonl").read_text().splitlines() if line]
+    doc = {
+        "checkpoint": str(checkpoint),
+        "run_dir": str(run_dir),
+        "task": args.task,
+        "episodes": len(episodes),
+        "steps": provenance["steps"],
+        "epochs": args.epochs,
+        "final_loss": log[-1]["loss"] if log else None,
+        "seconds": log[-1]["seconds"] if log else None,
+    }
+    emit(args, doc, f"trained {args.task} on {len(episodes)} episodes ({doc['steps']} steps), "
+                    f"final loss {doc['final_loss']:.4f}; checkpoint: {checkpoint}")
+    return 0
+
+
+def register(commands: argparse._SubParsersAction, bench: argparse._SubParsersAction) -> None:
+    """Add ``train`` to the top-level parser."""
+    p = commands.add_parser("train", help="train a policy on a demonstration store")
+    p.add_argument("--task", required=True, help="train on the store's episodes of this task")
+    p.add_argument("--demos", required=True, help="demonstration store (PATH.zarr)")
+    p.add_argument("--out", required=True, help="run folder: checkpoint/, log.jsonl, loss.png, demos.json")
+    p.add_argument("--epochs", type=int, default=100, help="passes over all training windows")
+    p.add_argument("--obs", choices=sorted(VISUAL_KEYS), default="points",
+                   help="points: object-centric cloud; scene: DP3 scene cloud; rgb: images")
+    p.add_argument("--encoder", default=None,
+                   help="mlp_residual (default for clouds), dp3_mlp, pointnet, resnet18 (rgb)")
+    p.add_argument("--prediction", choices=("epsilon", "sample"), default="epsilon", help="what the network predicts")
+    p.add_argument("--preset", default="default", help="U-Net size: micro, tiny, default, dp, dp3")
+    p.add_argument("--batch-size", type=int, default=64, help="windows per optimiser step")
+    p.add_argument("--lr", type=float, default=1e-4, help="peak learning rate")
+    p.add_argument("--seed", type=int, default=0, help="seeds weights, noise, batches and augmentation")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    add_json_flag(p)
+    p.set_defaults(handler=_train)
