@@ -454,7 +454,10 @@ def _drawer(d: dict[str, float], mass: float) -> ObjectGeometry:
                        "friction", 2.0)
     kps = {"center": _kp(0, 0, H / 2), "top": _kp(0, 0, H),
            "handle": ("drawer", np.array([bar_x, 0, zc])),
-           "interior": ("drawer", np.array([0, 0, dt]))}
+           "interior": ("drawer", np.array([0, 0, dt])),
+           # Where to drop an item of radius <= 0.05 m: exposed once the drawer is open by
+           # at least 0.12 m (the cabinet's top covers the rest).
+           "interior_front": ("drawer", np.array([-dd / 2 + dt + 0.06, 0, dt]))}
     return ObjectGeometry(base, links=[link], keypoints=kps)
 
 

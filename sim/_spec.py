@@ -274,7 +274,8 @@ def keypoints(spec: ObjectSpec) -> dict[str, np.ndarray]:
     ``body``, ``neck``, ``bottom``; kettle ``spout_tip``, ``handle``; laptop ``lid_top``,
     ``front``; brush ``handle`` (grasp point), ``handle_end``, ``head`` (top of the head),
     ``bristles`` (bottom of the bristles); tape ``rim``; drawer ``handle`` (centre of the
-    bar) and ``interior`` (the drawer's floor centre), both moving with the drawer (see
+    bar), ``interior`` (the drawer's floor centre) and ``interior_front`` (a floor spot
+    behind the front panel, uncovered once the drawer is open by 0.12 m), moving with it (see
     :meth:`SpawnedObject.keypoints_world`); button ``top`` (cap top, moves when pressed).
     """
     geo = geometry(spec)

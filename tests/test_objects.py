@@ -232,15 +232,31 @@ def test_drawer_slides_within_its_limits_and_a_push_closes_it(client):
     assert drawer.joint_position(client) == pytest.approx(0.0, abs=2e-3)
 
 
+def spec_depth_half() -> float:
+    return parameters("drawer")["depth"] / 2
+
+
 def test_open_drawer_holds_a_tape_roll(client):
     drawer = spawn(client, ObjectSpec("drawer", "drawer", "brown"), [0.6, 0.0, 0.0])
-    drawer.set_joint_position(client, 0.18)
-    inside = drawer.keypoints_world(client)["interior"]
-    tape = spawn(client, ObjectSpec("tape", "tape", "yellow"), inside + [-0.03, 0, 0.03])
+    drawer.set_joint_position(client, 0.15)
+    spot = drawer.keypoints_world(client)["interior_front"]
+    tape_spec = ObjectSpec("tape", "tape", "yellow")
+    # The drop spot lies in front of the cabinet's top, with room for the whole roll.
+    cabinet_front = 0.6 - spec_depth_half()
+    assert spot[0] + tape_spec.dims["outer_radius"] < cabinet_front
+    tape = spawn(client, tape_spec, spot + [0, 0, 0.03])
     _step(client, 240)
     pos, _ = tape.pose(client)
-    assert pos[2] == pytest.approx(inside[2], abs=0.004)  # rests on the drawer's floor
-    assert np.linalg.norm(pos[:2] - (inside[:2] + [-0.03, 0])) < 0.01
+    assert pos[2] == pytest.approx(spot[2], abs=0.004)  # rests on the drawer's floor
+    assert np.linalg.norm(pos[:2] - spot[:2]) < 0.01
+    for _ in range(480):  # push it shut: the roll rides in on the drawer's floor
+        h = drawer.keypoints_world(client)["handle"]
+        p.applyExternalForce(drawer.body_id, drawer.drawer_joint, [15, 0, 0], h.tolist(),
+                             p.WORLD_FRAME, physicsClientId=client)
+        p.stepSimulation(physicsClientId=client)
+    assert drawer.joint_position(client) == pytest.approx(0.0, abs=2e-3)
+    pos, _ = tape.pose(client)
+    assert cabinet_front < pos[0] - tape_spec.dims["outer_radius"] + 0.01
 
 
 def test_button_presses_and_springs_back(client):
