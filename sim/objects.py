@@ -18,7 +18,9 @@ Concave dynamic objects (bowl, pan, mug, cup, bin, tape, drawer) collide through
 primitives (a base disc and boxes tiling the wall, built instantly) instead of a convex
 hull that would make them solid. Dynamic concave mesh files get a V-HACD convex
 decomposition (pybullet's ``p.vhacd``), cached on disk by mesh hash and parameters; static
-mesh files collide as exact concave triangle meshes.
+mesh files collide as exact concave triangle meshes. Compound walls keep pybullet's 1 mm
+convex-hull margin (thinner walls let 4 mm balls tunnel), so a bowl, pan, mug or cup rests
+1 mm above the table and its contents 1 mm above its floor; solid hulls are inset by it.
 
 pybullet reports a body's base pose at its centre of mass, not at the local origin: use
 :meth:`SpawnedObject.pose` and :meth:`SpawnedObject.set_pose`, which speak the local frame.
