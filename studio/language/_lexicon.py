@@ -33,6 +33,8 @@ OBSTACLE_CUES: tuple[tuple[str, ...], ...] = tuple(
         "don't run into", "do not run into", "don't move", "do not move",
         "watch out for", "look out for", "watch for", "beware of", "mind", "minding",
         "careful of", "careful with", "careful around", "careful near",
+        "take care around", "taking care around", "take care near", "taking care near",
+        "take care with", "taking care with",
         "obstacle", "obstacles",
     )
 )
@@ -145,6 +147,9 @@ RELATIONS: dict[tuple[str, ...], str] = {
         ("in back of", "behind"),
     )
 }
+
+# Forms of "to be": they join a phrase to its description ("the bowl that is white").
+COPULAS: frozenset[str] = frozenset({"is", "are", "was", "were", "be", "being", "been"})
 
 # Modal verbs that are not the category "can" when a pronoun follows ("can you ...").
 MODALS: frozenset[str] = frozenset({"can", "could", "would", "will", "should", "must"})

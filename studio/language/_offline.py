@@ -67,6 +67,7 @@ class Mention:
     ordinal: int | None = None
     ordinal_from_right: bool = False
     plural: bool = False
+    indefinite: bool = False      # "a cube": any one will do
     unknown: bool = False         # in a noun slot but matches no object
     role: str = "target"          # target, obstacle, landmark, exclude
     relation: tuple[str, "Mention"] | None = None
@@ -93,7 +94,7 @@ def _match_phrase(words: Sequence[str], i: int, phrases: Iterable[tuple[str, ...
 
 
 _DEMONSTRATIVES = frozenset({"this", "that", "these", "those"})
-_ENDS_PHRASE = lex.CLAUSE_BREAKS | lex.PREPOSITIONS | frozenset(",;.!?:")
+_ENDS_PHRASE = lex.CLAUSE_BREAKS | lex.PREPOSITIONS | lex.COPULAS | frozenset(",;.!?:")
 _NEGATIONS = {("don't",), ("dont",), ("do", "not"), ("never",), ("without",), ("not",)}
 
 
@@ -147,6 +148,10 @@ def _tag_word(w: str, nxt: str, names: dict[str, SceneObject]) -> Token:
         return Token(w, "num", int(w))
     if w in lex.MODALS and nxt in lex.PRONOUNS:
         return Token(w, "break")
+    if w in lex.COPULAS:
+        return Token(w, "cop")
+    if w in ("that", "which", "who") and nxt in lex.COPULAS:
+        return Token(w, "pron")
     if w in lex.COLOR_ALIASES:
         return Token(w, "color", lex.COLOR_ALIASES[w])
     if w in lex.COLOR_SHADES:
@@ -255,6 +260,7 @@ def _name_head(chunk: _Chunk, index: _CategoryIndex, scene: Scene) -> Mention | 
             m.ordinal = int(t.value)  # type: ignore[arg-type]
         elif t.kind == "quant":
             m.plural = True
+    m.indefinite = any(t.kind == "det" and t.text in ("a", "an", "any") for t in chunk.tokens)
     named = [t for t in chunk.tokens if t.kind == "name"]
     if named:
         obj: SceneObject = named[-1].value  # type: ignore[assignment]
@@ -265,7 +271,7 @@ def _name_head(chunk: _Chunk, index: _CategoryIndex, scene: Scene) -> Mention | 
     if not words:
         if generic:
             m.text, m.category = generic[-1].text, None
-            m.plural = m.plural or generic[-1].text.endswith("s")
+            m.plural = m.plural or generic[-1].text.endswith("s") or generic[-1].text == "rest"
             return m
         m.modifier_only = True
         return m if mods else None
@@ -291,6 +297,10 @@ def _name_head(chunk: _Chunk, index: _CategoryIndex, scene: Scene) -> Mention | 
     exact = best_c >= 0 and head == index.categories[best_c]
     if exact or (chunk.slot and sim >= WEAK_MATCH) or sim >= BARE_MATCH:
         m.text, m.category, m.similarity = head, index.categories[best_c], 1.0 if exact else sim
+        return m
+    positional = any(t.kind in ("dir", "middle", "nearest", "farthest") for t in mods)
+    if positional and not generic:
+        m.modifier_only, m.before, m.after = True, [], list(words)  # "on the far right upright"
         return m
     if chunk.slot and not generic:
         last = words[-1]
@@ -318,7 +328,7 @@ class _Analysis:
 def _is_verb_like(items: list, pos: int) -> bool:
     """A bare one-word chunk right before a determiner is a verb ("brush the pan")."""
     item, nxt = items[pos], items[pos + 1] if pos + 1 < len(items) else None
-    if item.slot or len(item.tokens) != 1 or item.tokens[0].kind != "word":
+    if len(item.tokens) != 1 or item.tokens[0].kind != "word":
         return False
     return isinstance(nxt, _Chunk) and nxt.tokens[0].kind in ("det", "quant", "color", "name")
 
@@ -343,6 +353,9 @@ def _roles(items: list, found: dict[int, Mention]) -> list[str]:
                 scope, pending_break = "target", False
         elif kind == "cue":
             scope, pending_break = "obstacle", False
+            nxt = items[pos + 1] if pos + 1 < len(items) else None
+            if isinstance(nxt, Token) and nxt.text in ("them", "it", "those", "these", "both"):
+                _mark_antecedents(items, found, roles, pos, nxt.text == "it")
         elif kind == "cue_after":
             _mark_before(items, found, roles, pos)
         elif kind in ("punct", "break"):
@@ -353,6 +366,18 @@ def _roles(items: list, found: dict[int, Mention]) -> list[str]:
             pending_not = True
         roles[pos] = scope
     return roles
+
+
+def _mark_antecedents(items: list, found: dict[int, Mention], roles: list[str], pos: int, one: bool) -> None:
+    """'There is a box and a kettle nearby, avoid them': the phrases of the sentence before."""
+    for back in range(pos - 1, -1, -1):
+        item = items[back]
+        if isinstance(item, Token) and item.text in ".;!?":
+            break
+        if back in found and not found[back].modifier_only and roles[back] == "target":
+            roles[back] = "obstacle"
+            if one:
+                break
 
 
 def _mark_before(items: list, found: dict[int, Mention], roles: list[str], pos: int) -> None:
@@ -381,8 +406,11 @@ def _mark_before(items: list, found: dict[int, Mention], roles: list[str], pos: 
                 break
         elif isinstance(item, Token) and (item.text in (",", "and", "or") or item.kind == "rel"):
             continue
-        elif isinstance(item, _Chunk) and (item.words in (["is"], ["are"]) or back in found):
+        elif back in found or isinstance(item, Token) and item.kind == "cop":
             continue
+        elif (isinstance(item, Token) and item.kind == "prep" and back + 1 in found
+              and found[back + 1].modifier_only):
+            continue  # "the kettle on the left is in the way"
         else:
             break
 
@@ -413,8 +441,13 @@ def _analyse(words: list[str], scene: Scene, index: _CategoryIndex, skills: Sequ
     skill_words: list[str] = []
     for pos, item in enumerate(items):
         m = found.get(pos)
-        if m is not None and m.modifier_only:
+        if m is not None and m.modifier_only and _coordinated(items, found, pos):
+            ahead = found[pos + 2]  # "the red and green cubes": red belongs to the cubes
+            ahead.colors.extend(m.colors)
+        elif m is not None and m.modifier_only:
             _attach_modifiers(m, mentions, items, pos)
+            if roles[pos] == "target":
+                skill_words.extend(m.after)
         elif m is not None:
             m.role = roles[pos]
             if m.role == "landmark" and mentions:
@@ -436,6 +469,15 @@ def _analyse(words: list[str], scene: Scene, index: _CategoryIndex, skills: Sequ
                 skill_words.append(item.text)
     skill_named = next((s.name for s in skills if s.name in words and "_" in s.name), None)
     return _Analysis(mentions, skill_words, skill_named)
+
+
+def _coordinated(items: list, found: dict[int, Mention], pos: int) -> bool:
+    """Modifiers joined by 'and'/'or' to the next phrase, not after a preposition."""
+    prev = items[pos - 1] if pos > 0 else None
+    conj = items[pos + 1] if pos + 1 < len(items) else None
+    return (not (isinstance(prev, Token) and prev.kind == "prep") and isinstance(conj, Token)
+            and conj.text in ("and", "or") and pos + 2 in found and not found[pos + 2].modifier_only
+            and bool(found[pos].colors))
 
 
 def _attach_modifiers(mods: Mention, mentions: list[Mention], items: list, pos: int) -> None:
@@ -547,7 +589,7 @@ def _select(m: Mention, candidates: list[SceneObject], scene: Scene, exclude: se
         return [order[k]]
     if m.middle and len(candidates) % 2 == 1:
         return [sorted(candidates, key=lambda c: c.position[1])[len(candidates) // 2]]
-    if m.nearest or m.farthest:
+    if (m.nearest or m.farthest) and m.direction == (0.0, 0.0):  # "furthest left" is a side
         d = [float(np.linalg.norm(_xy(c))) for c in candidates]
         return [candidates[int(np.argmax(d) if m.farthest else np.argmin(d))]]
     if m.direction != (0.0, 0.0):
@@ -648,7 +690,7 @@ def _plan_for(skill: Skill, analysis: _Analysis, scene: Scene, allowed: Sequence
     for m in analysis.mentions:
         if m.role == "exclude" and not m.unknown:
             excluded.update(o.name for o in _ground(m, scene, skill.targets, set()))
-    targets = _pick_targets(skill, analysis, scene, excluded)
+    targets = _pick_targets(skill, analysis, scene, excluded, warnings)
     obstacles = _pick_obstacles(analysis, scene, set(targets), warnings)
     unknown = [m for m in analysis.mentions if m.unknown and m.role in ("target", "obstacle")]
     named_slots = len({scene.get(t).category for t in targets})  # type: ignore[union-attr]
@@ -659,7 +701,8 @@ def _plan_for(skill: Skill, analysis: _Analysis, scene: Scene, allowed: Sequence
     return finish_plan(skill.name, targets, obstacles, scene, allowed, source="offline", warnings=warnings)
 
 
-def _pick_targets(skill: Skill, analysis: _Analysis, scene: Scene, excluded: set[str]) -> list[str]:
+def _pick_targets(skill: Skill, analysis: _Analysis, scene: Scene, excluded: set[str],
+                  warnings: list[str]) -> list[str]:
     targets: list[str] = []
     named = [m for m in analysis.mentions if m.role == "target" and not m.unknown and m.category]
     generic = [m for m in analysis.mentions if m.role == "target" and not m.unknown and not m.category]
@@ -675,6 +718,9 @@ def _pick_targets(skill: Skill, analysis: _Analysis, scene: Scene, excluded: set
         if not found:
             raise ParseError(f"nothing in the scene fits '{m.label}' for skill {skill.name}; "
                              f"the scene has {scene.names_text()}")
+        if len(found) > 1 and m.indefinite and not m.plural:
+            found = [min(found, key=lambda o: float(np.linalg.norm(_xy(o))))]
+            warnings.append(f"'{m.label}' could be any of several; took {found[0].name}, the nearest to the robot")
         if len(found) > 1:
             raise ParseError(f"'{m.label}' could be any of {len(found)} objects: {_options(found)}; "
                              "say which (by colour, left/right, front/back, nearest, or name)")
