@@ -48,11 +48,12 @@ def read_episodes(path: str | Path, task: str, obs: str) -> tuple[list[dict[str,
 
 
 def _train(args: argparse.Namespace) -> int:
-    import policy
-
     if args.epochs < 1 or args.batch_size < 1:
         raise CliError(f"--epochs and --batch-size must be at least 1, got {args.epochs} and {args.batch_size}")
+    if args.threads is not None and args.threads < 1:
+        raise CliError(f"--threads must be at least 1, got {args.threads}")
     episodes, indices, info = read_episodes(args.demos, args.task, args.obs)
+    import policy  # torch: only once the store is known to be usable
     visual = episodes[0][VISUAL_KEYS[args.obs]]
     shape: dict[str, Any] = {"image_size": tuple(visual.shape[1:3])} if args.obs == "rgb" else {"n_points": visual.shape[1]}
     encoder = args.encoder or ("resnet18" if args.obs == "rgb" else "mlp_residual")
@@ -71,7 +72,7 @@ def _train(args: argparse.Namespace) -> int:
     try:
         checkpoint = policy.train(
             episodes, config, run_dir, epochs=args.epochs, batch_size=args.batch_size, seed=args.seed,
-            lr=args.lr, progress=not args.no_progress,
+            lr=args.lr, progress=not args.no_progress, threads=args.threads,
         )
     except ValueError as exc:
         raise CliError(str(exc)) from None
@@ -107,6 +108,7 @@ def register(commands: argparse._SubParsersAction, bench: argparse._SubParsersAc
     p.add_argument("--batch-size", type=int, default=64, help="windows per optimiser step")
     p.add_argument("--lr", type=float, default=1e-4, help="peak learning rate")
     p.add_argument("--seed", type=int, default=0, help="seeds weights, noise, batches and augmentation")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     add_json_flag(p)
     p.set_defaults(handler=_train)
