@@ -71,7 +71,7 @@ PREPOSITIONS: frozenset[str] = frozenset(
 # Generic heads that take their category from context ("the red one", "the object").
 GENERIC_HEADS: frozenset[str] = frozenset(
     {"one", "ones", "thing", "things", "object", "objects", "item", "items", "target",
-     "targets", "others", "rest"}
+     "targets", "others", "rest", "everything", "anything", "obstacle", "obstacles"}
 )
 PRONOUNS: frozenset[str] = frozenset(
     {"it", "them", "they", "this", "that", "those", "these", "itself", "me", "you", "i",
@@ -80,7 +80,7 @@ PRONOUNS: frozenset[str] = frozenset(
 
 # Nouns that name no object of the scene: parts, contents, the robot, places.
 NON_OBJECT_NOUNS: frozenset[str] = frozenset(
-    """contents content stuff everything something anything nothing ball balls bead beads
+    """contents content stuff something nothing ball balls bead beads
     marble marbles sphere spheres pellet pellets bean beans rice grain grains water oil
     liquid sauce food soup handle handles rim edge edges lid top bottom side sides
     surface base centre center middle corner end ends inside outside interior tip bristles
@@ -176,6 +176,15 @@ CATEGORY_GLOSSES: dict[str, str] = {
     "cup": "a drinking cup",
     "block": "a toy block",
     "sphere": "a small ball",
+}
+
+# Phrasings a skill must not be taken for (an antonym is close in embedding space).
+SKILL_ANTI_PHRASES: dict[str, tuple[str, ...]] = {
+    "close_drawer": ("open the drawer", "pull the drawer open"),
+    "tape_to_drawer": ("take the tape out of the drawer", "open the drawer"),
+    "bottle_upright": ("knock the bottle over", "lay the bottle down"),
+    "pick_and_lift": ("put the cube down", "drop the cube"),
+    "push_button": ("release the button",),
 }
 
 # Extra phrasings of each skill for matching by meaning, beside its registry description.

@@ -36,7 +36,8 @@ WEAK_MATCH: float = 0.50   # from here to SURE_MATCH a match is taken with a war
 BARE_MATCH: float = 0.80   # a head without determiner or preposition must be this close
 SKILL_MATCH: float = 0.45  # the best skill must be at least this close to the sentence
 SKILL_MATCH_NAMED: float = 0.35  # ... or this close when the sentence names its targets
-CATEGORY_BONUS: float = 0.15  # skill score bonus when its targets cover the named categories
+CATEGORY_BONUS: float = 0.15
+ANTI_MARGIN: float = 0.06  # a skill is ruled out when an antonym phrase is this much closer  # skill score bonus when its targets cover the named categories
 
 _MODIFIER_KINDS = frozenset({"det", "quant", "color", "shade", "dir", "nearest", "farthest", "middle", "ord"})
 
@@ -60,6 +61,7 @@ class Mention:
     similarity: float = 1.0
     name: str | None = None       # a scene name given outright ("bottle_2")
     colors: list[str] = field(default_factory=list)
+    not_colors: list[str] = field(default_factory=list)
     direction: tuple[float, float] = (0.0, 0.0)
     nearest: bool = False
     farthest: bool = False
@@ -108,6 +110,10 @@ def _tag(words: list[str], scene: Scene) -> list[Token]:
         w = words[i]
         nxt = words[i + 1] if i + 1 < len(words) else ""
         n = _match_phrase(words, i, lex.OBSTACLE_CUES)
+        if n == 1 and w in ("obstacle", "obstacles") and i and (words[i - 1] in lex.DETERMINERS
+                                                               or words[i - 1] in lex.PLURAL_QUANTIFIERS
+                                                               or words[i - 1] == "other"):
+            n = 0  # "avoid all obstacles": a phrase, not a cue
         if n:
             tokens.append(Token(" ".join(words[i:i + n]), "cue"))
             i += n
@@ -444,6 +450,9 @@ def _analyse(words: list[str], scene: Scene, index: _CategoryIndex, skills: Sequ
         if m is not None and m.modifier_only and _coordinated(items, found, pos):
             ahead = found[pos + 2]  # "the red and green cubes": red belongs to the cubes
             ahead.colors.extend(m.colors)
+        elif m is not None and m.modifier_only and pos and isinstance(items[pos - 1], Token) \
+                and items[pos - 1].kind == "not" and mentions:
+            mentions[-1].not_colors.extend(m.colors)  # "the cube that is not red"
         elif m is not None and m.modifier_only:
             _attach_modifiers(m, mentions, items, pos)
             if roles[pos] == "target":
@@ -518,13 +527,26 @@ class _SkillIndex:
             for p in dict.fromkeys(phrases):
                 texts.append(p)
                 owners.append(i)
-        self._owners = np.array(owners)
-        self._vectors = embedder.encode(texts, pin=True)
+        anti, anti_owners = [], []
+        for i, s in enumerate(self.skills):
+            for p in lex.SKILL_ANTI_PHRASES.get(s.name, ()):
+                anti.append(p)
+                anti_owners.append(i)
+        self._owners, self._anti_owners = np.array(owners), np.array(anti_owners, dtype=int)
+        self._vectors = embedder.encode(texts + anti, pin=True)
+        self._n = len(texts)
         self._embedder = embedder
 
     def similarities(self, sentence: str) -> np.ndarray:
+        """Closeness to each skill; -1 where the sentence is closer to what the skill is not."""
         sims = self._embedder.encode([sentence])[0] @ self._vectors.T
-        return np.array([sims[self._owners == i].max() for i in range(len(self.skills))])
+        pro, anti = sims[:self._n], sims[self._n:]
+        out = np.array([pro[self._owners == i].max() for i in range(len(self.skills))])
+        for i in range(len(self.skills)):
+            mine = anti[self._anti_owners == i]
+            if mine.size and mine.max() > out[i] + ANTI_MARGIN:
+                out[i] = -1.0
+        return out
 
 
 def _choose_skill(analysis: _Analysis, text: str, skill_index: _SkillIndex, scene: Scene) -> Skill:
@@ -611,7 +633,7 @@ def _ground(m: Mention, scene: Scene, categories: Sequence[str] | None, exclude:
         candidates = [o for o in scene.objects if o.category in categories]
     else:
         candidates = list(scene.objects)
-    candidates = [o for o in candidates if o.name not in exclude]
+    candidates = [o for o in candidates if o.name not in exclude and o.color not in m.not_colors]
     if m.colors:
         coloured = [o for o in candidates if o.color in m.colors]
         if not coloured:
@@ -729,14 +751,20 @@ def _pick_targets(skill: Skill, analysis: _Analysis, scene: Scene, excluded: set
     return targets
 
 
+_EVERYTHING = frozenset({"everything", "anything", "rest", "objects", "things", "items", "obstacles", "obstacle"})
+
+
 def _pick_obstacles(analysis: _Analysis, scene: Scene, targets: set[str], warnings: list[str]) -> list[str]:
     obstacles: list[str] = []
     target_categories = sorted({scene.get(t).category for t in targets})  # type: ignore[union-attr]
     for m in analysis.mentions:
         if m.role != "obstacle" or m.unknown:
             continue
-        # "the others", "the other ones": the other objects of the targets' categories.
-        others = m.category is None and (m.text in ("others", "rest") or "other" in m.before)
+        # "the others", "the other ones": the other objects of the targets' categories;
+        # "everything else", "all obstacles", "the other objects": every other object.
+        others = m.category is None and (m.text in ("others", "ones") or m.text == "one" and "other" in m.before)
+        if m.category is None and m.text in _EVERYTHING:
+            m.plural = True
         found = _ground(m, scene, target_categories if others else None, targets)
         if not found:
             warnings.append(f"'{m.label}' names only a target; nothing more to avoid")
