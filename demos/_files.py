@@ -103,8 +103,8 @@ def _is_metadata(key: str) -> bool:
 class FileStore(LocalStore):
     """zarr ``LocalStore`` whose writes go through :func:`write_file` and can be held back.
 
-    Writes that would not change a metadata file (zarr rewrites ``.zgroup`` and empty
-    ``.zattrs`` often) are skipped, so each write that reaches the disk means something.
+    Writes that would not change a metadata file (zarr rewrites ``.zgroup`` often) and new
+    empty ``.zattrs`` files are skipped, so each write that reaches the disk means something.
     """
 
     def __init__(self, root: Path | str, *, read_only: bool = False, durable: bool = True) -> None:
@@ -167,6 +167,9 @@ class FileStore(LocalStore):
             try:
                 if path.read_bytes() == data:
                     return
+            except FileNotFoundError:
+                if key.endswith(".zattrs") and data.strip() == b"{}":
+                    return  # no attributes: zarr format 2 needs no file for that
             except OSError:
                 pass
         write_file(path, data, durable=self.durable)

@@ -189,6 +189,8 @@ class DemoStore:
             raise StoreLockedError(
                 path, f"another process (pid {exc.holder}) is writing this store; wait for it to finish"
             ) from None
+        except OSError as exc:
+            raise StoreError(path, f"cannot take the writer lock {lock.path}: {exc.strerror or exc}") from None
         try:
             store = _wrap_zarr(path, lambda: cls(path, FileStore(path, durable=durable), lock))
             store._remove_stale_siblings()
@@ -201,9 +203,12 @@ class DemoStore:
     @classmethod
     def _create(cls, path: Path, *, durable: bool) -> "DemoStore":
         """Build an empty store beside ``path`` and rename it into place (atomic creation)."""
-        path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.parent / f".{path.name}.new-{uuid.uuid4().hex[:12]}"
-        tmp.mkdir()
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp.mkdir()
+        except OSError as exc:
+            raise StoreError(path, f"cannot create a store here: {exc.strerror or exc}") from None
         lock = WriterLock(tmp)
         lock.acquire()
         try:

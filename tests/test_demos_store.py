@@ -236,6 +236,7 @@ def raise_killed() -> None:
 OPERATIONS = {
     # name: (episodes in the base store, the operation, episodes before, episodes after)
     "append": ([0, 1], lambda s: s.append(make_episode(2), make_meta(2)), [0, 1], [0, 1, 2]),
+    "first-append": ([], lambda s: s.append(make_episode(0), make_meta(0)), [], [0]),
     "delete-last": ([0, 1, 2], lambda s: s.delete(2), [0, 1, 2], [0, 1]),
     "delete-middle": ([0, 1, 2], lambda s: s.delete(1), [0, 1, 2], [0, 2]),
 }
@@ -261,7 +262,7 @@ def check_after_crash(path: Path, expected: list[int]) -> None:
         assert_episode(reader, position, k)
     with DemoStore.open(path, "a", durable=False) as writer:
         ends, lengths = disk_lengths(path)
-        assert set(lengths.values()) <= {ends[-1]}, (ends, lengths)  # repaired on disk
+        assert set(lengths.values()) <= {ends[-1] if ends else 0}, (ends, lengths)  # repaired on disk
         assert not list(path.rglob("*.partial"))
         writer.append(make_episode(5), make_meta(5))
     assert_episode(DemoStore.open(path), len(expected), 5)
@@ -296,7 +297,7 @@ def test_killed_after_every_file_write_loses_nothing_committed(
         for sibling in tmp_path.glob(f".crash{allowed}.zarr.*"):
             shutil.rmtree(sibling)
     # Exactly one write commits: the view changes once, at the operation the protocol names.
-    if operation == "append":
+    if operation in ("append", "first-append"):
         commit = total  # the last write: meta/episode_ends/.zarray with the larger shape
     elif operation == "delete-last":
         commit = 1  # the first write: meta/episode_ends/.zarray with the smaller shape
