@@ -246,6 +246,12 @@ class _CategoryIndex:
         return np.stack([sims[:, self._owners == c].max(axis=1) for c in self.categories], axis=1)
 
 
+def _head_spans(words: list[str]) -> tuple[list[tuple[int, int]], list[str]]:
+    """Candidate heads of a phrase: spans of one to three words, the last one singular."""
+    spans = [(a, b) for a in range(len(words)) for b in range(a + 1, min(a + 3, len(words)) + 1)]
+    return spans, [" ".join(words[a:b - 1] + [singular(words[b - 1])]) for a, b in spans]
+
+
 def _name_head(chunk: _Chunk, index: _CategoryIndex, scene: Scene) -> Mention | None:
     """The mention a chunk makes, or None when it names nothing (a verb, an adverb)."""
     mods = [t for t in chunk.tokens if t.kind in _MODIFIER_KINDS]
@@ -284,8 +290,7 @@ def _name_head(chunk: _Chunk, index: _CategoryIndex, scene: Scene) -> Mention | 
     # The head is a span of one to three words ("notebook computer", "bottle" in "bottle
     # upright"), with its last word in the singular; the best match wins, a longer span on
     # a near tie. Words outside the span are verbs or particles and go to skill matching.
-    spans = [(a, b) for a in range(len(words)) for b in range(a + 1, min(a + 3, len(words)) + 1)]
-    phrases = [" ".join(words[a:b - 1] + [singular(words[b - 1])]) for a, b in spans]
+    spans, phrases = _head_spans(words)
     scores = index.score(phrases)  # (S, C)
     if scores.size == 0:
         best_s, best_c, sim = len(spans) - 1, -1, 0.0
@@ -436,6 +441,8 @@ def _names_robot(items: list, pos: int) -> bool:
 def _analyse(words: list[str], scene: Scene, index: _CategoryIndex, skills: Sequence[Skill]) -> _Analysis:
     items = _chunks(_tag(words, scene))
     found: dict[int, Mention] = {}
+    chunks = [pos for pos, item in enumerate(items) if isinstance(item, _Chunk) and not _is_verb_like(items, pos)]
+    index.score([p for pos in chunks for p in _head_spans(items[pos].words)[1]])  # one batch for all heads
     for pos, item in enumerate(items):
         if isinstance(item, _Chunk) and not _is_verb_like(items, pos):
             m = _name_head(item, index, scene)
