@@ -214,8 +214,10 @@ def _chunks(tokens: list[Token]) -> list[Token | _Chunk]:
 
     for tok in tokens:
         if tok.kind in _MODIFIER_KINDS or tok.kind in ("word", "generic", "name", "num"):
-            if tok.kind in _MODIFIER_KINDS and current and current[-1].kind in ("word", "generic", "name", "num"):
-                close()
+            if (tok.kind in _MODIFIER_KINDS and current and current[-1].kind in ("word", "generic", "name", "num")
+                    and not (current[0].kind in ("det", "quant") and current[-1].kind == "word"
+                             and tok.kind in ("color", "shade"))):
+                close()  # "grab red cube"; but "the big red button" stays one phrase
             current.append(tok)
         else:
             close()
