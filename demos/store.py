@@ -43,6 +43,7 @@ lock.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import uuid
@@ -155,6 +156,7 @@ class DemoStore:
         self._root = zarr.open_group(store=zstore, mode="r" if lock is None else "r+", zarr_format=2)
         self._ends, self._records = _validate(path, self._root)
         self.recovered: str | None = None  # what opening discarded (a half-written tail)
+        self._dirty = False  # a write of this process failed midway: repair before the next
 
     # Opening --------------------------------------------------------------------------
 
@@ -214,12 +216,14 @@ class DemoStore:
         try:
             _initialize(tmp, durable=durable)
             os.rename(tmp, path)  # replaces an empty directory; fails on a non-empty one
-        except OSError:
+        except BaseException as exc:
             lock.release()
             _files.remove_tree(tmp)
-            if _classify(path) == "store":  # someone else created it meanwhile
+            if not isinstance(exc, OSError):
+                raise
+            if _classify(path) == "store":  # another process created it meanwhile
                 return cls.open(path, "r+", durable=durable)
-            raise
+            raise StoreError(path, f"cannot create a store here: {exc.strerror or exc}") from None
         if durable:
             _files.fsync_dir(path.parent)
         lock.path = path / _files.LOCK_NAME
@@ -328,6 +332,10 @@ class DemoStore:
         arrays = self._check_episode(data)
         record = _check_json(self.path, meta)
         record["length"] = int(next(iter(arrays.values())).shape[0])
+        with self._writing("append an episode"):
+            return self._append(arrays, record)
+
+    def _append(self, arrays: dict[str, np.ndarray], record: dict[str, Any]) -> int:
         n, t = len(self), self.n_steps
         group = self._data()
         if n == 0:
@@ -355,6 +363,21 @@ class DemoStore:
         self._records = records
         return n
 
+    @contextlib.contextmanager
+    def _writing(self, what: str) -> Iterator[None]:
+        """Repair a tail an earlier failed write left; turn disk errors into a StoreError."""
+        if self._dirty:
+            self._recover()
+            self._dirty = False
+        try:
+            yield
+        except OSError as exc:
+            self._dirty = True
+            raise StoreError(self.path, f"could not {what} ({exc.strerror or exc}); nothing was committed") from None
+        except BaseException:
+            self._dirty = True
+            raise
+
     def _check_episode(self, data: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         if not data:
             raise StoreError(self.path, "an episode needs at least the 'action' array; got none")
@@ -364,6 +387,9 @@ class DemoStore:
                 raise StoreError(self.path, f"bad data key {name!r}: use a plain name like 'point_cloud'")
         if ACTION not in arrays:
             raise StoreError(self.path, f"an episode needs an 'action' array; got {sorted(arrays)}")
+        for name, value in arrays.items():
+            if value.dtype.kind not in "biuf":
+                raise StoreError(self.path, f"{name} has dtype {value.dtype}; store numbers (bool, int, float) only")
         lengths = {name: (v.shape[0] if v.ndim else None) for name, v in arrays.items()}
         if len(set(lengths.values())) != 1 or None in lengths.values() or lengths[ACTION] == 0:
             raise StoreError(self.path, f"every array needs the same number of steps L >= 1; got {lengths}")
@@ -394,14 +420,15 @@ class DemoStore:
         self._check_writable()
         i = self._index(index)
         n = len(self)
-        if i == n - 1:
-            ends_arr = self._root[META][EPISODE_ENDS]
-            with self._zs.holding(f"{META}/{EPISODE_ENDS}/"):
-                ends_arr.resize((n - 1,))  # type: ignore[union-attr]
-            self._ends = self._ends[: n - 1]
-            self._recover()
-        else:
-            self._rewrite_without(i)
+        with self._writing(f"delete episode {i}"):
+            if i == n - 1:
+                ends_arr = self._root[META][EPISODE_ENDS]
+                with self._zs.holding(f"{META}/{EPISODE_ENDS}/"):
+                    ends_arr.resize((n - 1,))  # type: ignore[union-attr]
+                self._ends = self._ends[: n - 1]
+                self._recover()
+            else:
+                self._rewrite_without(i)
         return i
 
     def _rewrite_without(self, index: int) -> None:

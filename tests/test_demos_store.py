@@ -332,6 +332,34 @@ def test_os_exit_after_every_file_write_loses_nothing_committed(
         shutil.rmtree(path)
 
 
+def test_a_disk_error_mid_append_commits_nothing_and_the_writer_can_go_on(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    path = tmp_path / "demos.zarr"
+    build(path, [0])
+    original = files.write_file
+    calls = []
+
+    def full_disk(target: Path, data: bytes, *, durable: bool) -> None:
+        calls.append(target)
+        if len(calls) == 4:  # inside the data rows of the append
+            raise OSError(28, "No space left on device")
+        original(target, data, durable=durable)
+
+    with DemoStore.open(path, "r+", durable=False) as store:
+        monkeypatch.setattr(files, "write_file", full_disk)
+        with pytest.raises(StoreError, match="No space left on device.*nothing was committed"):
+            store.append(make_episode(1), make_meta(1))
+        assert len(store) == 1
+        store.append(make_episode(2), make_meta(2))  # the same writer repairs and goes on
+    store = DemoStore.open(path)
+    assert len(store) == 2
+    assert_episode(store, 0, 0)
+    assert_episode(store, 1, 2)
+    ends, lengths = disk_lengths(path)
+    assert set(lengths.values()) == {ends[-1]}
+
+
 # Real processes: SIGKILL and the lock -------------------------------------------------------
 
 WRITER = textwrap.dedent(
