@@ -110,6 +110,39 @@ def test_layout_reads_like_diffusion_policy_replay_buffer(tmp_path: Path) -> Non
     assert zarray["chunks"][1:] == [16, 3]  # chunked in time only
 
 
+ZARR2_READER = textwrap.dedent(
+    """
+    import sys, numpy as np, zarr
+    assert zarr.__version__.startswith("2."), zarr.__version__
+    group = zarr.open(sys.argv[1], "r")                      # ReplayBuffer.copy_from_path
+    src_root = zarr.group(group.store)                       # ReplayBuffer.copy_from_store
+    meta = {k: (np.array(v) if len(v.shape) == 0 else v[:]) for k, v in src_root["meta"].items()}
+    data = {k: src_root["data"][k][:] for k in src_root["data"].keys()}
+    for key, value in data.items():                          # ReplayBuffer.__init__
+        assert value[: meta["episode_ends"][-1]].shape[0] == meta["episode_ends"][-1], key
+    print(zarr.__version__, meta["episode_ends"].tolist(), sorted(data), float(data["action"].sum()))
+    """
+)
+
+
+@pytest.mark.skipif(not os.environ.get("LAN_O3DP_ZARR2"), reason="set LAN_O3DP_ZARR2 to a folder holding zarr 2")
+def test_zarr2_reads_the_store_like_diffusion_policy(tmp_path: Path) -> None:
+    """diffusion_policy pins zarr 2; zarr 2 is no dependency of ours, so this runs on request:
+
+        pip install --no-deps --target /tmp/z2 zarr==2.18.3 numcodecs==0.15.1 asciitree fasteners deprecated wrapt
+        LAN_O3DP_ZARR2=/tmp/z2 python -m pytest tests/test_demos_store.py -k zarr2
+    """
+    path = tmp_path / "demos.zarr"
+    build(path, [0, 1, 2])
+    env = {**os.environ, "PYTHONPATH": os.environ["LAN_O3DP_ZARR2"]}
+    out = subprocess.run([sys.executable, "-c", ZARR2_READER, str(path)], env=env, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    expected_total = float(sum(make_episode(k)["action"].sum() for k in range(3)))
+    assert out.stdout.startswith("2.") and "[5, 13, 24]" in out.stdout
+    assert "['action', 'img', 'point_cloud', 'sim_state', 'state']" in out.stdout
+    assert abs(float(out.stdout.split()[-1]) - expected_total) < 1e-3 * expected_total
+
+
 # Bad input and bad stores ------------------------------------------------------------------
 
 
