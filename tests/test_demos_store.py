@@ -294,6 +294,7 @@ def check_after_crash(path: Path, expected: list[int]) -> None:
     for position, k in enumerate(expected):
         assert_episode(reader, position, k)
     with DemoStore.open(path, "a", durable=False) as writer:
+        assert not list(path.parent.glob(f".{path.name}.*")), "the writer removes stale temporary siblings"
         ends, lengths = disk_lengths(path)
         assert set(lengths.values()) <= {ends[-1] if ends else 0}, (ends, lengths)  # repaired on disk
         assert not list(path.rglob("*.partial"))
@@ -327,8 +328,6 @@ def test_killed_after_every_file_write_loses_nothing_committed(
         seen_after.append(state is after)
         check_after_crash(path, state)
         shutil.rmtree(path)
-        for sibling in tmp_path.glob(f".crash{allowed}.zarr.*"):
-            shutil.rmtree(sibling)
     # Exactly one write commits: the view changes once, at the operation the protocol names.
     if operation in ("append", "first-append"):
         commit = total  # the last write: meta/episode_ends/.zarray with the larger shape
