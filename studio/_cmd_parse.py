@@ -24,10 +24,13 @@ REGRESSION = Path(__file__).resolve().parents[1] / "tests" / "data" / "parse_reg
 def _parse(args: argparse.Namespace) -> int:
     from studio.language import ParseError, load_objects, parse
 
+    from studio.language import LLMConfig
+
     skills = [s for s in args.skills.split(",")] if args.skills is not None else None
     try:
         scene = load_objects(args.objects)
-        plan = parse(args.text, scene, skills=skills, backend=args.backend)
+        llm = LLMConfig.from_env(base_url=args.llm_url, model=args.llm_model) if args.backend == "llm" else None
+        plan = parse(args.text, scene, skills=skills, backend=args.backend, llm=llm)
     except ParseError as exc:
         raise CliError(str(exc)) from None
     document = plan.to_dict()
@@ -94,6 +97,8 @@ def register(commands: argparse._SubParsersAction, bench: argparse._SubParsersAc
     parser.add_argument("--backend", choices=("offline", "llm"), default="offline",
                         help="offline (default, embedded) or llm (OpenAI-compatible server, "
                              "LAN_O3DP_LLM_BASE_URL / _MODEL / _API_KEY)")
+    parser.add_argument("--llm-url", default=None, help="chat server base URL (overrides LAN_O3DP_LLM_BASE_URL)")
+    parser.add_argument("--llm-model", default=None, help="model name (overrides LAN_O3DP_LLM_MODEL)")
     add_json_flag(parser)
     parser.set_defaults(handler=_parse)
 

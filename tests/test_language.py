@@ -192,3 +192,14 @@ def test_cli_parse_prints_the_plan_or_the_error(tmp_path) -> None:
     bad = _cli("parse", "pour the bowl into the bucket", "--objects", str(path), "--skills", "pour,brush", "--json")
     assert bad.returncode == 2
     assert json.loads(bad.stdout) == {"error": "no object matches 'bucket'; the scene has bowl, pan, kettle, laptop"}
+
+
+def test_bench_parse_reports_latency(tmp_path) -> None:
+    cases = {"scenes": {"k": KITCHEN}, "cases": [{"scene": "k", "text": "pour the bowl into the pan"},
+                                                  {"scene": "k", "text": "fly to the moon"}]}
+    path = tmp_path / "cases.json"
+    path.write_text(json.dumps(cases))
+    run = _cli("bench", "parse", "--cases", str(path), "--repeat", "2", "--json")
+    assert run.returncode == 0, run.stderr
+    result = json.loads(run.stdout)
+    assert result["parses"] == 4 and 0 < result["median_ms"] <= result["p90_ms"] <= result["max_ms"]
