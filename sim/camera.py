@@ -76,6 +76,7 @@ class D415Noise:
         gy, gx = np.gradient(depth)
         edge = np.hypot(gx, gy) > self.edge_jump
         drop = (edge & (rng.random(depth.shape) < self.edge_dropout)) | (rng.random(depth.shape) < self.holes)
+        drop |= depth <= 0  # no reading stays no reading
         noisy[drop] = 0.0  # 0 = no reading, as the RealSense reports
         return noisy.astype(np.float32)
 

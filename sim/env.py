@@ -35,6 +35,8 @@ from sim.types import ACTION_DIM, Observation, StepInfo
 from sim.vocabulary import CATEGORIES, COLORS
 
 PHYSICS_HZ = 240
+IK_DIVERGED = 0.05  # metres of IK residual that count as an unreachable target
+IK_PATIENCE = 20  # consecutive unreachable control steps that end an episode
 ROLES = ("target", "obstacle", "distractor", "content")
 TABLE_HALF = (0.65, 0.75, 0.025)  # half extents; top surface at z = 0
 TABLE_CENTER = (0.45, 0.0, -0.025)
@@ -261,35 +263,41 @@ class Env:
                 return xy
         return None
 
-    def auto_obstacle_xy(self, radius: float) -> np.ndarray:
-        """The documented placement rule for obstacles.
+    def auto_obstacle_xy(self, name: str, clearance: float = 0.03) -> np.ndarray:
+        """The documented placement rule for obstacles (applied to the object ``name``).
 
         Start at the midpoint of the expert's transfer path (grasp -> place; for a
-        single-target task, the home grasp point -> the target) and, while the obstacle
-        would come within ``radius + target radius + 0.03 m`` of a target, slide it along
-        the path's perpendicular in 1 cm steps, alternating sides (left first). So the
-        obstacle sits in the way of the demonstrated motion, yet the targets stay free.
+        single-target task, the home grasp point -> the target) and, while the obstacle's
+        geometry comes within ``clearance`` (3 cm) of any target's (pybullet's closest
+        points), slide it along the path's perpendicular in 1 cm steps, alternating
+        sides. So the obstacle stands in the way of the demonstrated motion, while the
+        targets stay free to grasp and place.
         """
         start, end = self.task.path_endpoints(self)
         mid = 0.5 * (start + end)
         d = end - start
         perp = np.array([-d[1], d[0]]) / max(np.linalg.norm(d), 1e-9)
-        targets = [(self.object_position(n)[:2], self.footprint_radius(n)) for n in self.task.target_names(self)]
-        for k in range(0, 60):
+        body = self._get(name).body
+        targets = [self._get(t).body for t in self.task.target_names(self)]
+        z = self._rest_height(name)
+        for k in range(80):
             offset = (k + 1) // 2 * 0.01 * (1 if k % 2 else -1)
             xy = mid + perp * offset
-            if all(np.linalg.norm(xy - c) >= radius + r + 0.03 for c, r in targets):
+            self.move_object(name, (xy[0], xy[1], z))
+            p.performCollisionDetection(physicsClientId=self.cid)
+            if not any(p.getClosestPoints(body, t, clearance, physicsClientId=self.cid) for t in targets):
                 return xy
-        return mid
+        raise ValueError(f"no place for obstacle {name!r} within 40 cm of the path that keeps {clearance} m from the targets")
 
     def _add_obstacle(self, req: ObstacleRequest, index: int) -> str:
         name = self.unique_name("obstacle" if req.category == "mesh" else req.category)
         color = ("gray", "brown", "black", "silver", "purple")[index % 5]
         spec = lib.ObjectSpec(name=name, category=req.category, color=color, mesh_path=req.mesh_path, scale=req.scale)
-        self.add_object(spec, (0.0, 0.0, -5.0 - index), role="obstacle")  # park, then measure and place
-        radius = self.footprint_radius(name)
-        xy = np.asarray(req.at, float) if req.at is not None else self.auto_obstacle_xy(radius)
-        self.move_object(name, (xy[0], xy[1], self._rest_height(name)))
+        self.add_object(spec, (0.0, 0.0, -5.0 - index), role="obstacle")  # park, then place
+        if req.at is not None:
+            self.move_object(name, (req.at[0], req.at[1], self._rest_height(name)))
+        else:
+            self.auto_obstacle_xy(name)
         return name
 
     def add_obstacle(self, spec: str | ObstacleRequest, at: tuple[float, float] | None = None) -> str:
@@ -372,26 +380,30 @@ class Env:
         clipped = bool(np.any(target != a[:3]))
         quat = rot6d_to_quat(a[3:9])
         robot = self.robot
-        robot.command_joints(robot.solve_ik(target, quat))
+        joints, residual = robot.solve_ik(target, quat)
+        robot.command_joints(joints)
         close = a[9] >= 0.5
         if close != robot.gripper_closed:
             robot.command_gripper(close)
         graspable = [o.body for o in self.objects.values() if o.role != "content" and not o.spec.static]
         collided: set[str] = set()
+        clearance = math.inf
         for s in range(self.substeps):
             p.stepSimulation(physicsClientId=self.cid)
             if robot.gripper_closed and robot.grasp_constraint is None:
                 robot.try_attach(graspable)
             self.task.on_substep(self)
-            if s % 4 == 3 or s == self.substeps - 1:
+            if s % 4 == 3 or s == self.substeps - 1:  # every 1/60 s
                 collided |= self._obstacle_contacts()
+                clearance = min(clearance, self.min_clearance())
         self.step_count += 1
         reached = robot.tcp_pose()[0]
         error = float(np.linalg.norm(reached - target))
-        self._ik_bad_steps = self._ik_bad_steps + 1 if error > 0.10 else 0
+        self._ik_bad_steps = self._ik_bad_steps + 1 if residual > IK_DIVERGED else 0
         reason = self._instability()
-        if reason is None and self._ik_bad_steps >= 15:
-            reason = f"the arm could not follow the commanded targets (error {error:.2f} m for 15 steps)"
+        if reason is None and self._ik_bad_steps >= IK_PATIENCE:
+            reason = (f"IK cannot reach the commanded poses (residual {residual:.2f} m for "
+                      f"{IK_PATIENCE} steps): targets out of the arm's reach or joint limits")
         success = bool(self.task.success(self))
         if collided:
             self._collisions += 1
@@ -399,7 +411,7 @@ class Env:
             success=success,
             collision=bool(collided),
             colliding_obstacles=sorted(collided),
-            min_clearance=self.min_clearance(),
+            min_clearance=clearance,
             clipped=clipped,
             target_error=error,
             done=success or reason is not None or self.step_count >= self.max_steps,

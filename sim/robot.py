@@ -31,6 +31,7 @@ TCP_LINK = 11
 # Home: gripper pointing down, fingers closing along the world y axis.
 HOME = np.array([0.0, -0.5, 0.0, -2.2, 0.0, 1.7, 0.785])
 ARM_FORCES = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])
+ARM_MAX_VELOCITY = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])  # rad/s, Franka's datasheet
 FINGER_OPEN = 0.04  # each finger; opening = sum of both
 FINGER_FORCE = 40.0
 # Reach of the grasp point (metres): a box the IK can serve with the hand pointing down.
@@ -102,16 +103,12 @@ class Panda:
         return np.array([s[1] for s in states])
 
     def command_joints(self, arm_joints: np.ndarray) -> None:
-        p.setJointMotorControlArray(
-            self.body,
-            ARM_JOINTS,
-            p.POSITION_CONTROL,
-            targetPositions=list(arm_joints),
-            forces=list(ARM_FORCES),
-            positionGains=[0.3] * 7,
-            velocityGains=[1.0] * 7,
-            physicsClientId=self.cid,
-        )
+        """Position targets for the arm, within the Panda's torque and velocity limits."""
+        for j, q, force, vmax in zip(ARM_JOINTS, arm_joints, ARM_FORCES, ARM_MAX_VELOCITY):
+            p.setJointMotorControl2(
+                self.body, j, p.POSITION_CONTROL, targetPosition=float(q), force=float(force),
+                maxVelocity=float(vmax), positionGain=0.3, velocityGain=1.0, physicsClientId=self.cid,
+            )
 
     # End effector ---------------------------------------------------------------------
 
@@ -120,8 +117,9 @@ class Panda:
         s = p.getLinkState(self.body, TCP_LINK, computeForwardKinematics=True, physicsClientId=self.cid)
         return np.array(s[4]), np.array(s[5])
 
-    def solve_ik(self, position: np.ndarray, quaternion: np.ndarray, *, iterations: int = 3) -> np.ndarray:
-        """Arm joints (7,) that put the grasp point at ``position`` with ``quaternion``.
+    def solve_ik(self, position: np.ndarray, quaternion: np.ndarray, *, iterations: int = 3) -> tuple[np.ndarray, float]:
+        """Arm joints (7,) that put the grasp point at ``position`` with ``quaternion``,
+        and the residual (metres) the solution leaves.
 
         pybullet's IK starts from the current joint state; a few outer iterations (reset a
         scratch state, re-solve) remove most of its residual. The real state is restored.
@@ -148,11 +146,12 @@ class Panda:
             for j, v in zip(ARM_JOINTS, q[:7]):
                 p.resetJointState(self.body, j, float(v), physicsClientId=self.cid)
             reached, _ = self.tcp_pose()
-            if np.linalg.norm(reached - position) < 5e-4:
+            residual = float(np.linalg.norm(reached - position))
+            if residual < 5e-4:
                 break
         for j, v, dv in zip(movable, saved, saved_vel):
             p.resetJointState(self.body, j, float(v), float(dv), physicsClientId=self.cid)
-        return q[:7]
+        return q[:7], residual
 
     # Gripper --------------------------------------------------------------------------
 

@@ -51,6 +51,9 @@ class BottleUpright(Task):
         spec = ObjectSpec(name="bottle", category="bottle", color=v["color"], size=size)
         radius = spec.dims["radius"]
         env.add_object(spec, (v["position"][0], v["position"][1], radius + 0.001), LYING.as_quat(), role="target")
+        # A real bottle lying on a table stays put; pybullet's cylinder contact lets it drift
+        # and roll away without rolling resistance.
+        p.changeDynamics(env.objects["bottle"].body, -1, rollingFriction=0.002, spinningFriction=0.002, physicsClientId=env.cid)
 
     def instruction(self, env) -> str:
         return f"stand {env.describe('bottle')} upright"

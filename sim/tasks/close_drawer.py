@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import pybullet as p
 
 from sim.objects import ObjectSpec
 from sim.tasks._util import down_quat, rotate_xy, yaw_quat
@@ -17,6 +18,15 @@ from sim.types import GRIPPER_CLOSED
 
 CLOSED_TOLERANCE = 0.015
 COLORS = ("white", "brown", "gray", "silver")
+
+
+DRAWER_FRICTION = 8.0  # N of sliding resistance: a bump does not shut a real drawer
+
+
+def set_drawer_friction(env, name: str = "drawer", force: float = DRAWER_FRICTION) -> None:
+    spawned = env.objects[name].spawned
+    p.setJointMotorControl2(spawned.body_id, spawned.drawer_joint, p.VELOCITY_CONTROL, targetVelocity=0.0,
+                            force=force, physicsClientId=env.cid)
 
 
 def drawer_open(env, name: str = "drawer") -> float:
@@ -58,9 +68,10 @@ class CloseDrawer(Task):
         spec = ObjectSpec(name="drawer", category="drawer", color=v["color"], size=size)
         env.add_object(spec, (*v["position"], 0.0), yaw_quat(v["yaw"]), role="target")
         env.objects["drawer"].spawned.set_joint_position(env.cid, v["open"], "drawer")
+        set_drawer_friction(env)
 
     def instruction(self, env) -> str:
-        return "close the drawer"
+        return f"close {env.describe('drawer')}"
 
     def expert(self, env):
         yield from push_closed(env)

@@ -16,7 +16,7 @@ import numpy as np
 from sim.objects import ObjectSpec
 from sim.tasks._util import down_quat, rotate_xy, yaw_quat
 from sim.tasks.base import Task, Waypoint
-from sim.tasks.close_drawer import CLOSED_TOLERANCE, drawer_open, push_closed
+from sim.tasks.close_drawer import CLOSED_TOLERANCE, drawer_open, push_closed, set_drawer_friction
 from sim.types import GRIPPER_CLOSED, GRIPPER_OPEN
 
 TAPE_COLORS = ("yellow", "blue", "white", "green")
@@ -64,9 +64,10 @@ class TapeToDrawer(Task):
         env.add_object(ObjectSpec(name="drawer", category="drawer", color=v["color"]),
                        (*v["position"], 0.0), yaw_quat(v["yaw"]), role="target")
         env.objects["drawer"].spawned.set_joint_position(env.cid, v["open"], "drawer")
+        set_drawer_friction(env)
 
     def instruction(self, env) -> str:
-        return f"put {env.describe('tape')} in the drawer and close it"
+        return f"put {env.describe('tape')} in {env.describe('drawer')} and close it"
 
     def path_endpoints(self, env):
         return env.object_position("tape")[:2], env.keypoint("drawer", "interior")[:2]

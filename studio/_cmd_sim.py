@@ -1,0 +1,155 @@
+"""`lan-o3dp sim ...`: the workcell's tasks, scenes and scripted experts; `bench sim`."""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from studio.cli import CliError, add_json_flag, emit
+
+
+def parse_seeds(text: str) -> range:
+    """'A:B' -> range(A, B); 'S' -> range(S, S + 1)."""
+    try:
+        if ":" in text:
+            a, b = (int(v) for v in text.split(":", 1))
+        else:
+            a = int(text)
+            b = a + 1
+    except ValueError:
+        raise CliError(f"--seeds must be A:B (e.g. 0:5) or one seed, got {text!r}") from None
+    if a < 0 or b <= a:
+        raise CliError(f"--seeds A:B needs 0 <= A < B, got {text!r}")
+    return range(a, b)
+
+
+def _check_task(name: str) -> str:
+    from sim.tasks import task_names
+
+    if name not in task_names():
+        raise CliError(f"unknown task {name!r}; tasks: {', '.join(task_names())}")
+    return name
+
+
+def _info(args: argparse.Namespace) -> int:
+    from sim.env import Env
+    from sim.tasks import task_class, task_names
+
+    tasks = []
+    with Env(task_names()[0], render=False) as env:
+        for name in task_names():
+            cls = task_class(name)
+            env.task = cls()
+            env.reset(0)
+            objects = [{"name": o["name"], "category": o["category"], "color": o["color"]} for o in env.objects_json()]
+            tasks.append({"name": name, "description": cls.description, "target_categories": list(cls.target_categories), "objects": objects})
+    lines = [f"{t['name']:<16} {t['description']}" for t in tasks]
+    emit(args, {"tasks": tasks}, "\n".join(lines))
+    return 0
+
+
+def _scene(args: argparse.Namespace) -> int:
+    from sim.env import Env
+
+    with Env(_check_task(args.task), render=False, gui=args.gui) as env:
+        env.reset(args.seed, perturb=args.perturb)
+        doc = {"task": args.task, "seed": args.seed, "instruction": env.instruction, "objects": env.objects_json()}
+    emit(args, doc)
+    return 0
+
+
+def _expert(args: argparse.Namespace) -> int:
+    from sim.env import Env
+    from sim.rollout import run_episode
+
+    results = []
+    with Env(_check_task(args.task), render=args.render, gui=args.gui) as env:
+        for seed in parse_seeds(args.seeds):
+            r = run_episode(env, seed, perturb=args.perturb)
+            results.append({"seed": seed, "success": r.success, "steps": r.steps, "reason": r.reason})
+            if not args.json:
+                print(f"seed {seed}: {'success' if r.success else 'FAIL'} in {r.steps} steps" + (f" ({r.reason})" if r.reason else ""))
+    if args.json:
+        emit(args, {"task": args.task, "results": results})
+    return 0
+
+
+def _bench(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from sim.env import Env
+    from sim.rollout import random_policy, run_episode
+    from sim.tasks import task_names
+
+    tasks = args.tasks.split(",") if args.tasks else task_names()
+    for t in tasks:
+        _check_task(t)
+    # Control rate on the default task with the expert's actions, with and without a frame.
+    rates = {}
+    for render in (False, True):
+        with Env("pour", render=render) as env:
+            run_episode(env, 0)  # warm caches (meshes, decompositions)
+            steps, t0 = 0, time.perf_counter()
+            for seed in range(args.rate_seeds):
+                steps += run_episode(env, seed).steps
+            rates["with_render" if render else "no_render"] = steps / (time.perf_counter() - t0)
+    table = []
+    for name in tasks:
+        with Env(name, render=False) as env:
+            res = [run_episode(env, s) for s in range(args.seeds)]
+            rnd = [run_episode(env, s, random_policy) for s in range(args.seeds)]
+        row = {
+            "task": name,
+            "seeds": args.seeds,
+            "expert_success": float(np.mean([r.success for r in res])),
+            "random_success": float(np.mean([r.success for r in rnd])),
+            "mean_steps": float(np.mean([r.steps for r in res])),
+            "failed_seeds": [r.seed for r in res if not r.success],
+        }
+        table.append(row)
+        if not args.json:
+            print(f"{name:<16} expert {row['expert_success']:6.0%}  random {row['random_success']:5.0%}  steps {row['mean_steps']:5.1f}  failed {row['failed_seeds']}", flush=True)
+    doc = {
+        "control_steps_per_s": {k: round(v, 1) for k, v in rates.items()},
+        "camera": "front 120x120 TinyRenderer",
+        "expert": table,
+    }
+    if args.json:
+        emit(args, doc)
+    else:
+        print(f"control steps/s: {doc['control_steps_per_s']}")
+    return 0
+
+
+def register(commands, bench) -> None:
+    sim = commands.add_parser("sim", help="the simulated workcell: tasks, scenes, scripted experts")
+    sub = sim.add_subparsers(dest="sim_command", metavar="WHAT")
+    sim.set_defaults(handler=lambda a: sim.print_help() or 0)
+
+    info = sub.add_parser("info", help="tasks and their objects")
+    add_json_flag(info)
+    info.set_defaults(handler=_info)
+
+    scene = sub.add_parser("scene", help="OBJECTS.json of one scene and its instruction")
+    scene.add_argument("--task", required=True)
+    scene.add_argument("--seed", type=int, default=0)
+    scene.add_argument("--perturb", choices=["clutter", "similar", "instance"], default=None)
+    scene.add_argument("--gui", action="store_true", help="open pybullet's GUI (local debugging)")
+    add_json_flag(scene)
+    scene.set_defaults(handler=_scene)
+
+    expert = sub.add_parser("expert", help="run the scripted expert on seeds")
+    expert.add_argument("--task", required=True)
+    expert.add_argument("--seeds", default="0:5", help="A:B (B exclusive) or one seed")
+    expert.add_argument("--perturb", choices=["clutter", "similar", "instance"], default=None)
+    expert.add_argument("--render", action="store_true", help="render observations (slower)")
+    expert.add_argument("--gui", action="store_true", help="open pybullet's GUI (local debugging)")
+    add_json_flag(expert)
+    expert.set_defaults(handler=_expert)
+
+    b = bench.add_parser("sim", help="control rate with and without rendering; expert success table")
+    b.add_argument("--seeds", type=int, default=50, help="seeds per task for the success table")
+    b.add_argument("--rate-seeds", type=int, default=3, help="episodes timed for the control rate")
+    b.add_argument("--tasks", default=None, help="comma-separated tasks (default: all)")
+    add_json_flag(b)
+    b.set_defaults(handler=_bench)

@@ -1,0 +1,289 @@
+"""The simulated workcell: geometry, control, tasks, determinism, bad input, scene edits."""
+
+from __future__ import annotations
+
+import numpy as np
+import pybullet as p
+import pytest
+import trimesh
+
+import sim
+from sim.camera import make_camera
+from sim.perception import farthest_point_sample
+from sim.robot import Panda
+from sim.rollout import idle_policy, random_policy, run_episode
+from sim.tasks._util import down_quat
+
+
+@pytest.fixture
+def client():
+    cid = p.connect(p.DIRECT)
+    yield cid
+    p.disconnect(cid)
+
+
+# Camera and perception -------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("view", ["front", "front_left", "overhead"])
+def test_backprojection_lands_on_known_geometry(client, view):
+    half = 0.05
+    col = p.createCollisionShape(p.GEOM_BOX, halfExtents=[half] * 3, physicsClientId=client)
+    vis = p.createVisualShape(p.GEOM_BOX, halfExtents=[half] * 3, physicsClientId=client)
+    centre = np.array([0.55, 0.05, half])
+    body = p.createMultiBody(0, col, vis, basePosition=centre.tolist(), physicsClientId=client)
+    cam = make_camera(view, width=240, height=240)
+    _, depth, seg = cam.render(client)
+    pts = cam.backproject(depth, seg == body)
+    assert len(pts) > 500
+    # Distance of every point to the cube's surface: a few millimetres at most.
+    q = np.abs(pts - centre) - half
+    surface_dist = np.abs(np.max(q, axis=1))
+    assert np.median(surface_dist) < 0.002
+    assert surface_dist.max() < 0.006
+    # And projection inverts back-projection.
+    uv = cam.project(centre[None])[0]
+    assert np.allclose(uv, cam.project(cam.backproject(depth, seg == body)[:1])[0], atol=60)
+
+
+def test_farthest_point_sample_pads_and_counts():
+    rng = np.random.default_rng(0)
+    many = rng.normal(size=(1000, 3)).astype(np.float32)
+    out, count = farthest_point_sample(many, 256)
+    assert out.shape == (256, 3) and count == 256
+    assert len(np.unique(out, axis=0)) == 256
+    few = rng.normal(size=(30, 3)).astype(np.float32)
+    out, count = farthest_point_sample(few, 256)
+    assert out.shape == (256, 3) and count == 30
+    assert len(np.unique(out, axis=0)) == 30  # every real point kept, the rest repeats
+    out, count = farthest_point_sample(np.zeros((0, 3), np.float32), 64)
+    assert out.shape == (64, 3) and count == 0
+
+
+def test_object_cloud_has_n_points_and_reports_small_objects():
+    env = sim.Env("pick_and_lift", n_points=128)
+    obs = env.reset(0)
+    assert obs.points.shape == (128, 3)
+    # A 5 cm cube at 120x120 covers only tens of pixels: padded, and counted honestly.
+    assert 0 < obs.points_count < 128
+    assert len(np.unique(obs.points, axis=0)) == obs.points_count
+    cube = env.object_position("cube")
+    assert np.all(np.linalg.norm(obs.points - cube - [0, 0, 0.025], axis=1) < 0.05)
+    # At a higher resolution the same cube fills the cloud with distinct points.
+    env_hi = sim.Env("pick_and_lift", n_points=128, image_size=(480, 480))
+    obs_hi = env_hi.reset(0)
+    assert obs_hi.points_count == 128 and len(np.unique(obs_hi.points, axis=0)) == 128
+
+
+def test_occluded_target_keeps_last_cloud_with_zero_count():
+    env = sim.Env("pick_and_lift")
+    obs = env.reset(0)
+    before = obs.points.copy()
+    cube = env.object_position("cube")
+    # A large box between the camera and the cube hides it completely.
+    from sim.objects import ObjectSpec
+
+    cam = env.camera.world_T_camera[:3, 3]
+    mid = cube + 0.3 * (cam - cube)
+    env.add_object(ObjectSpec(name="wall", category="box", color="gray", size={"length": 0.05, "width": 0.4, "height": 0.4}, static=True), (mid[0], mid[1], mid[2] - 0.2))
+    obs = env.observe()
+    assert obs.object_counts["cube"] == 0 and obs.points_count == 0
+    assert np.allclose(obs.points, before)
+
+
+def test_depth_noise_changes_depth_but_not_geometry_much():
+    clean = sim.Env("pour").reset(0)
+    noisy = sim.Env("pour", depth_noise=True).reset(0)
+    valid = (clean.depth > 0) & (noisy.depth > 0)
+    diff = np.abs(clean.depth[valid] - noisy.depth[valid])
+    assert diff.mean() > 1e-4  # noise is there
+    assert np.median(diff) < 0.01  # and D415-sized
+    assert (noisy.depth == 0).sum() > (clean.depth == 0).sum()  # dropouts
+
+
+# Robot -----------------------------------------------------------------------------------
+
+
+def test_ik_reaches_reachable_targets_within_5mm(client):
+    p.setGravity(0, 0, -9.81, physicsClientId=client)
+    robot = Panda(client)
+    rng = np.random.default_rng(0)
+    for _ in range(6):
+        target = np.array([rng.uniform(0.35, 0.65), rng.uniform(-0.25, 0.25), rng.uniform(0.05, 0.35)])
+        quat = down_quat(rng.uniform(-1.0, 1.0))
+        for _ in range(30):  # 3 s of 10 Hz control, holding the target
+            joints, residual = robot.solve_ik(target, quat)
+            robot.command_joints(joints)
+            for _ in range(24):
+                p.stepSimulation(physicsClientId=client)
+        reached, _ = robot.tcp_pose()
+        assert residual < 0.005
+        assert np.linalg.norm(reached - target) < 0.005, (target, reached)
+
+
+def test_gripper_opening_is_measured(client):
+    robot = Panda(client)
+    assert robot.gripper_opening() == pytest.approx(0.08, abs=1e-3)
+    robot.command_gripper(True)
+    for _ in range(240):
+        p.stepSimulation(physicsClientId=client)
+    assert robot.gripper_opening() < 0.005
+
+
+# Tasks -------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("task", sim.task_names())
+def test_expert_succeeds_and_baselines_fail(task):
+    env = sim.Env(task, render=False)
+    for seed in (0, 1):
+        assert run_episode(env, seed).success, f"{task} expert failed on seed {seed}"
+        assert not run_episode(env, seed, idle_policy).success, f"{task}: doing nothing succeeded (seed {seed})"
+        assert not run_episode(env, seed, random_policy).success, f"{task}: a random walk succeeded (seed {seed})"
+
+
+@pytest.mark.parametrize("task", sim.task_names())
+def test_task_names_its_targets_and_words_an_instruction(task):
+    env = sim.Env(task, render=False)
+    env.reset(3)
+    names = env.task.target_names(env)
+    cats = [env.objects[n].spec.category for n in names]
+    assert tuple(cats) == env.task.target_categories
+    assert env.instruction and all(c in env.instruction for c in cats if c != "drawer" or "drawer" in env.instruction)
+
+
+def test_similar_objects_are_named_by_colour_in_the_instruction():
+    env = sim.Env("bottle_upright", render=False)
+    env.reset(0, perturb="similar")
+    bottles = [n for n, o in env.objects.items() if o.spec.category == "bottle"]
+    assert len(bottles) == 3
+    target = env.objects["bottle"].spec.color
+    assert f"the {target} bottle" in env.instruction
+    assert len({env.objects[b].spec.color for b in bottles}) == 3
+
+
+def test_reset_is_deterministic():
+    a, b = sim.Env("pour"), sim.Env("pour")
+    oa, ob = a.reset(5, perturb="clutter"), b.reset(5, perturb="clutter")
+    assert a.objects_json() == b.objects_json()
+    assert np.array_equal(oa.points, ob.points) and np.array_equal(oa.rgb, ob.rgb)
+    act = a.make_expert().act(oa)
+    sa, _ = a.step(act)
+    sb, _ = b.step(act)
+    assert np.allclose(sa.state, sb.state) and np.array_equal(sa.points, sb.points)
+    assert a.objects_json() != sim.Env("pour").reset(6) and a.reset(6) is not None
+    assert a.objects_json() != b.objects_json()
+
+
+def test_raw_state_round_trip_replays_identically():
+    env = sim.Env("pour", render=False)
+    obs = env.reset(2)
+    expert = env.make_expert()
+    for _ in range(25):
+        obs, _ = env.step(expert.act(obs))
+    saved = env.get_state()
+    actions = []
+    for _ in range(10):
+        a = expert.act(obs)
+        actions.append(a)
+        obs, _ = env.step(a)
+    after = env.get_state()
+    env.set_state(saved)
+    for a in actions:
+        env.step(a)
+    assert np.allclose(env.get_state()[:9], after[:9], atol=1e-3)
+
+
+def test_scene_description_rebuilds_the_scene():
+    env = sim.Env("tape_to_drawer", render=False)
+    env.reset(4, obstacles=["kettle"])
+    desc = env.scene_description()
+    other = sim.Env("tape_to_drawer", render=False)
+    other.reset_from_scene(desc)
+    assert other.objects_json() == env.objects_json()
+    assert other.instruction == env.instruction
+
+
+# Bad input ---------------------------------------------------------------------------------
+
+
+def test_bad_actions_raise_clear_errors():
+    env = sim.Env("reach_target", render=False)
+    env.reset(0)
+    good = env.make_expert().act(None)
+    with pytest.raises(ValueError, match="NaN or infinity"):
+        env.step(np.where(np.arange(10) == 2, np.nan, good))
+    with pytest.raises(ValueError, match="NaN or infinity"):
+        env.step(np.where(np.arange(10) == 0, np.inf, good))
+    with pytest.raises(ValueError, match="10 values"):
+        env.step(good[:7])
+    far = good.copy()
+    far[:3] = [3.0, 0.0, 0.2]
+    _, info = env.step(far)
+    assert info.clipped
+
+
+def test_unknown_names_are_reported():
+    with pytest.raises(ValueError, match="unknown task 'pours'.*pour"):
+        sim.Env("pours")
+    with pytest.raises(ValueError, match="unknown camera view"):
+        sim.Env("pour", camera="side")
+    env = sim.Env("pour", render=False)
+    with pytest.raises(ValueError, match="unknown obstacle 'bucket'"):
+        env.reset(0, obstacles=["bucket"])
+    env.reset(0)
+    with pytest.raises(KeyError, match="no object named 'kettle'; the scene has bowl, pan"):
+        env.move_object("kettle", (0.5, 0, 0))
+
+
+def test_object_off_the_table_ends_the_episode_with_a_reason():
+    env = sim.Env("pick_and_lift", render=False)
+    obs = env.reset(0)
+    env.move_object("cube_2", (0.5, 0.0, -0.5))
+    _, info = env.step(env.make_expert().act(obs))
+    assert info.done and "cube_2 left the table" in info.reason
+
+
+# Obstacles and scene editing ----------------------------------------------------------------
+
+
+def test_mesh_file_obstacle_loads_moves_and_counts_collisions(tmp_path):
+    path = tmp_path / "column.stl"
+    trimesh.creation.cylinder(radius=0.04, height=0.6, sections=24).apply_translation([0, 0, 0.3]).export(path)
+    env = sim.Env("reach_target")
+    obs = env.reset(0)
+    name = env.add_obstacle(str(path), at=(0.6, 0.3))
+    obs = env.observe()
+    assert obs.object_counts[name] > 0 and len(obs.obstacle_points) > 0
+    assert np.linalg.norm(env.object_position(name)[:2] - [0.6, 0.3]) < 1e-3
+    _, info = env.step(np.concatenate([obs.robot.ee_position, obs.robot.ee_rot6d, [0.0]]))
+    assert not info.collision and info.min_clearance > 0.1
+    # Move it mid-episode right onto the gripper's path: collisions and clearance follow.
+    tcp = obs.robot.ee_position
+    env.move_object(name, (tcp[0] + 0.12, tcp[1], 0.0))
+    hit, clearance = set(), np.inf
+    for k in range(15):
+        target = tcp + [0.02 * (k + 1), 0, 0]
+        _, info = env.step(np.concatenate([target, obs.robot.ee_rot6d, [0.0]]))
+        hit |= set(info.colliding_obstacles)
+        clearance = min(clearance, info.min_clearance)
+    assert hit == {name} and clearance < 0.005
+    assert env.collision_steps > 0
+    # Removing it clears the obstacle cloud.
+    env.remove_object(name)
+    assert len(env.observe().obstacle_points) == 0
+
+
+def test_automatic_obstacle_sits_on_the_path_clear_of_targets():
+    env = sim.Env("pour", render=False)
+    for seed in range(4):
+        env.reset(seed, obstacles=["kettle"])
+        bowl, pan, kettle = (env.object_position(n)[:2] for n in ("bowl", "pan", "kettle"))
+        mid = 0.5 * (bowl + pan)
+        assert np.linalg.norm(kettle - mid) < 0.2
+        for t in ("bowl", "pan"):
+            near = p.getClosestPoints(env.objects["kettle"].body, env.objects[t].body, 0.029, physicsClientId=env.cid)
+            assert not near, f"kettle within 3 cm of the {t} (seed {seed})"
+    # On the path: the scripted expert, blind to it, hits it on most scenes.
+    hits = [run_episode(env, seed, obstacles=["kettle"]).collision_steps > 0 for seed in range(4)]
+    assert sum(hits) >= 2
