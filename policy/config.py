@@ -25,6 +25,7 @@ PREDICTION_TYPES = ("epsilon", "sample")
 # U-Net presets: down_dims. "default" runs in real time on a 2-core CPU; the paper-sized
 # ones are diffusion_policy's and DP3's, for GPUs.
 UNET_PRESETS: dict[str, tuple[int, ...]] = {
+    "micro": (16, 32, 64),  # the controlled guidance problem (trains in seconds)
     "tiny": (32, 64, 128),
     "default": (64, 128, 256),
     "dp": (256, 512, 1024),

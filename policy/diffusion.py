@@ -278,24 +278,12 @@ class DiffusionPolicyModel(nn.Module):
                 a_prev = scheduler.step(out.detach(), t, a_k.detach(), generator=gens).prev_sample
             # 4. guidance
             if bool(guided.any()):
-                g = torch.zeros(shape)
-                pos_noisy = norm.unnormalize(a_k.detach())[..., :3]
-                g_noisy = hinge_cost_grad(pos_noisy, c_ob_t, q_star, xy_only)
-                g_clean = hinge_cost_grad(x0_world[..., :3], c_ob_t, q_star, xy_only)
-                g[..., :3] = torch.where(is_noisy[:, None, None], g_noisy, g[..., :3])
-                cheap_factor = 1.0
-                if cfg.prediction_type == "epsilon":
-                    cheap_factor = 1.0 / float(self.train_scheduler.alphas_cumprod[t].sqrt())
-                use_cheap = is_clean & ~exact
-                g[..., :3] = torch.where(use_cheap[:, None, None], g_clean * cheap_factor, g[..., :3])
-                if need_graph:
-                    v = torch.zeros(shape)
-                    v[..., :3] = g_clean * s[:3]  # dD/dx0 in normalised units
-                    v = v * (guided & exact).to(v.dtype)[:, None, None]
-                    (vjp,) = torch.autograd.grad(x0, a_in, grad_outputs=v)
-                    g = torch.where(exact[:, None, None], vjp / s, g)  # gradient w.r.t. A_k in world units
+                g = self._guidance_gradient(
+                    a_k, x0, x0_world, a_in if need_graph else None, t, c_ob_t, q_star, xy_only,
+                    guided & is_noisy, guided & is_clean & ~exact, guided & exact,
+                )
                 g = clip_per_waypoint(g, clip) * (rho * guided.to(g.dtype))[:, None, None]
-                a_prev = a_prev - g / s  # a world displacement of -rho * g
+                a_prev = a_prev - g / s  # a world displacement of -rho * g per waypoint
             if return_history:
                 hist_ak.append(norm.unnormalize(a_k.detach()).numpy())
                 hist_a0.append(x0_world.numpy())
@@ -320,6 +308,46 @@ class DiffusionPolicyModel(nn.Module):
             )
         return SampleResult(actions=actions, history=history)
 
+    def _guidance_gradient(
+        self,
+        a_k: torch.Tensor,
+        x0: torch.Tensor,
+        x0_world: torch.Tensor,
+        a_in: torch.Tensor | None,
+        t: int,
+        c_ob: torch.Tensor,
+        q_star: torch.Tensor,
+        xy_only: torch.Tensor,
+        noisy: torch.Tensor,
+        cheap: torch.Tensor,
+        exact: torch.Tensor,
+    ) -> torch.Tensor:
+        """``grad_{A_k} D`` in world units, ``(B, Ta, Da)``, for the members flagged in each mode.
+
+        noisy: D on A_k itself (J = I). clean/cheap: D on A_0|k with the network's Jacobian
+        skipped (1/sqrt(abar_k) for epsilon, identity for sample). clean/exact: autograd
+        through the network; the world-frame gradient is ``s^-1 J^T s dD/da`` (s = half-range).
+        """
+        norm = self.action_normalizer
+        s = norm.half_range
+        g = torch.zeros_like(a_k)
+        if bool(noisy.any()):
+            g_noisy = hinge_cost_grad(norm.unnormalize(a_k)[..., :3], c_ob, q_star, xy_only)
+            g[..., :3] = torch.where(noisy[:, None, None], g_noisy, g[..., :3])
+        if bool((cheap | exact).any()):
+            g_clean = hinge_cost_grad(x0_world[..., :3], c_ob, q_star, xy_only)
+            if bool(cheap.any()):
+                factor = 1.0
+                if self.config.prediction_type == "epsilon":
+                    factor = 1.0 / float(self.train_scheduler.alphas_cumprod[t].sqrt())
+                g[..., :3] = torch.where(cheap[:, None, None], g_clean * factor, g[..., :3])
+            if bool(exact.any()):
+                v = torch.zeros_like(a_k)
+                v[..., :3] = g_clean * s[:3] * exact.to(v.dtype)[:, None, None]  # dD/dA_0|k, normalised
+                (vjp,) = torch.autograd.grad(x0, a_in, grad_outputs=v)
+                g = torch.where(exact[:, None, None], vjp / s, g)
+        return g
+
     # ----- helpers of sample -----
     def _member_guidance(self, guidance: Any, b: int) -> list[GuidanceParams]:
         default = self.config.guidance.replace(mode="none")
@@ -327,6 +355,9 @@ class DiffusionPolicyModel(nn.Module):
             return [default] * b
         if isinstance(guidance, GuidanceParams):
             return [guidance] * b
+        given = [p for p in guidance if p is not None]
+        if given:  # unguided members (None) follow the guided members' scheduler and steps
+            default = default.replace(scheduler=given[0].scheduler, steps=given[0].steps)
         params = [p if p is not None else default for p in guidance]
         if len(params) != b:
             raise ValueError(f"guidance holds {len(params)} members but the observation batch has {b}")
@@ -337,8 +368,6 @@ class DiffusionPolicyModel(nn.Module):
                     "all members of one sample batch share the scheduler and steps; got "
                     f"{first.scheduler}-{first.steps} and {p.scheduler}-{p.steps}"
                 )
-        if any(p is None for p in guidance):
-            params = [p.replace(scheduler=first.scheduler, steps=first.steps) for p in params]
         return params
 
     @staticmethod

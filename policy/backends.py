@@ -1,0 +1,70 @@
+"""Inference backends for the denoiser: eager torch (always) and ONNX Runtime.
+
+A small 1-D U-Net on a CPU spends most of its time in per-operator overhead, not in
+arithmetic (about 0.04 GFLOP per forward at the default preset); ONNX Runtime runs the
+exported graph with far less overhead. A backend is a callable
+``(A_k (B, Ta, Da), timestep (B,), global_cond (B, G)) -> (B, Ta, Da)`` handed to
+:meth:`DiffusionPolicyModel.sample`; steps that need the exact gradient stay in torch.
+"""
+
+from __future__ import annotations
+
+import io
+import warnings
+
+import numpy as np
+import torch
+
+from .diffusion import DiffusionPolicyModel
+
+BACKENDS = ("torch", "onnx")
+
+
+class OnnxDenoiser:
+    """The model's U-Net exported to ONNX and run by ONNX Runtime on the CPU."""
+
+    def __init__(self, model: DiffusionPolicyModel, *, threads: int | None = None) -> None:
+        import onnxruntime as ort
+
+        cfg = model.config
+        unet = model.unet.eval()
+        args = (
+            torch.zeros(1, cfg.horizon, cfg.action_dim),
+            torch.zeros(1, dtype=torch.long),
+            torch.zeros(1, cfg.global_cond_dim),
+        )
+        buffer = io.BytesIO()
+        with warnings.catch_warnings(), torch.no_grad():
+            warnings.simplefilter("ignore")
+            torch.onnx.export(
+                unet, args, buffer, input_names=["sample", "timestep", "global_cond"], output_names=["out"],
+                dynamic_axes={"sample": {0: "B"}, "timestep": {0: "B"}, "global_cond": {0: "B"}, "out": {0: "B"}},
+                opset_version=17, dynamo=False,
+            )
+        options = ort.SessionOptions()
+        options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        if threads is not None:
+            options.intra_op_num_threads = threads
+            options.inter_op_num_threads = 1
+        self.session = ort.InferenceSession(buffer.getvalue(), options, providers=["CPUExecutionProvider"])
+
+    def __call__(self, sample: torch.Tensor, timestep: torch.Tensor, global_cond: torch.Tensor) -> torch.Tensor:
+        """Same contract as ``ConditionalUnet1D.forward``."""
+        out = self.session.run(
+            ["out"],
+            {
+                "sample": np.ascontiguousarray(sample.detach().numpy(), dtype=np.float32),
+                "timestep": np.ascontiguousarray(timestep.numpy(), dtype=np.int64),
+                "global_cond": np.ascontiguousarray(global_cond.detach().numpy(), dtype=np.float32),
+            },
+        )[0]
+        return torch.from_numpy(out)
+
+
+def make_denoiser(model: DiffusionPolicyModel, backend: str, *, threads: int | None = None) -> OnnxDenoiser | None:
+    """The denoiser for ``backend`` (None means the model's own torch U-Net)."""
+    if backend == "torch":
+        return None
+    if backend == "onnx":
+        return OnnxDenoiser(model, threads=threads)
+    raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")

@@ -1,0 +1,147 @@
+"""Benchmarks of the policy: inference latency per backend and mode, and the guidance problem.
+
+- :func:`bench_policy`: one closed-loop inference (encoder + K denoising steps) at batch 1
+  and 2 on the default preset, per backend, scheduler and guidance mode. ``Q*`` is set
+  far beyond the trajectory's size, so the hinge is active at every step and every
+  waypoint (guidance never looks free by accident).
+- :func:`bench_guidance`: the controlled problem of :mod:`policy.controlled` as a table,
+  each mode at its own best ρ from a sweep on calibration seeds disjoint from the
+  reported seeds.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import torch
+
+from .backends import BACKENDS, make_denoiser
+from .config import GuidanceParams, PolicyConfig
+from .controlled import ControlledProblem, evaluate, train_controlled
+from .diffusion import POINTS, STATE, DiffusionPolicyModel
+from .normalizer import LinearNormalizer
+
+SCHEDULES = (("ddpm", 100), ("ddim", 16))
+MODES = (("none", None), ("noisy", None), ("clean", "exact"), ("clean", "cheap"))
+
+
+def gflop_per_forward(model: DiffusionPolicyModel) -> float:
+    """GFLOP of one U-Net forward at batch 1 (torch's FLOP counter: matmuls and convolutions)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    cfg = model.config
+    args = (torch.zeros(1, cfg.horizon, cfg.action_dim), torch.zeros(1, dtype=torch.long),
+            torch.zeros(1, cfg.global_cond_dim))
+    with FlopCounterMode(display=False) as counter, torch.no_grad():
+        model.unet(*args)
+    return counter.get_total_flops() / 1e9
+
+
+def _untrained_model(preset: str) -> DiffusionPolicyModel:
+    cfg = PolicyConfig(unet_preset=preset)
+    unit = lambda d: LinearNormalizer(torch.zeros(d), torch.ones(d) * 0.2)  # noqa: E731
+    return DiffusionPolicyModel(cfg, action_normalizer=unit(10), state_normalizer=unit(10),
+                                points_normalizer=unit(3)).eval()
+
+
+def _time(fn: Callable[[], Any], repeats: int) -> tuple[float, float]:
+    fn()  # warm-up
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append((time.perf_counter() - t0) * 1000)
+    return float(np.percentile(times, 50)), float(np.percentile(times, 90))
+
+
+def bench_policy(*, preset: str = "default", threads: int = 2, repeats_ddim: int = 20, repeats_ddpm: int = 5,
+                 backends: tuple[str, ...] = BACKENDS) -> dict[str, Any]:
+    """Latency of one inference: ``{"threads", "model": {...}, "results": [rows]}`` (ms)."""
+    torch.set_num_threads(threads)
+    model = _untrained_model(preset)
+    cfg = model.config
+    rng = np.random.default_rng(0)
+    obs1 = {POINTS: rng.normal(0, 0.1, (1, cfg.n_obs_steps, cfg.n_points, 3)).astype(np.float32),
+            STATE: rng.normal(0, 0.1, (1, cfg.n_obs_steps, cfg.state_dim)).astype(np.float32)}
+    obs2 = {k: np.concatenate([v, v]) for k, v in obs1.items()}
+    c_ob = np.zeros(3, dtype=np.float32)
+    info = {"preset": preset, "down_dims": list(cfg.down_dims),
+            "params": sum(p.numel() for p in model.parameters()), "gflop_per_forward": round(gflop_per_forward(model), 4)}
+    results = []
+    for backend in backends:
+        denoiser = make_denoiser(model, backend, threads=threads)
+        for kind, steps in SCHEDULES:
+            repeats = repeats_ddim if kind == "ddim" else repeats_ddpm
+            for mode, grad in MODES:
+                g = GuidanceParams(mode=mode, grad=grad or "exact", rho=0.01, q_star=1e3, scheduler=kind, steps=steps)
+                for batch in (1, 2):
+                    if batch == 2 and mode != "clean":
+                        continue  # batch 2 = one guided + one unguided member, side by side
+                    obs, guidance = (obs1, g) if batch == 1 else (obs2, [g, None])
+                    p50, p90 = _time(lambda: model.sample(obs, guidance=guidance, c_ob=c_ob, seed=0,
+                                                          denoiser=denoiser), repeats)
+                    row = {"backend": backend, "scheduler": kind, "steps": steps, "mode": mode, "batch": batch,
+                           "ms_p50": round(p50, 2), "ms_p90": round(p90, 2)}
+                    if grad:
+                        row["grad"] = grad
+                        if grad == "exact" and backend != "torch":
+                            row["note"] = "exact gradient runs the torch network"
+                    results.append(row)
+    return {"threads": threads, "model": info, "results": results}
+
+
+def bench_guidance(
+    *,
+    model: DiffusionPolicyModel | None = None,
+    checkpoint: str | Path | None = None,
+    train_steps: int = 3000,
+    rho_grid: tuple[float, ...] = (0.001, 0.003, 0.01, 0.03, 0.1),
+    n_calibration: int = 50,
+    n_samples: int = 100,
+    threads: int = 2,
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """The controlled guidance problem as a table (see module docstring)."""
+    from .checkpoint import load_model
+
+    torch.set_num_threads(threads)
+    problem = ControlledProblem()
+    if model is None:
+        model = load_model(checkpoint) if checkpoint else train_controlled(problem, problem.config(), steps=train_steps)
+    calibration = list(range(n_calibration))
+    reported = list(range(100_000, 100_000 + n_samples))
+    results = []
+    for kind, steps in SCHEDULES:
+        rows = [("none", "exact", True)] + [
+            (mode, grad, last) for mode, grad in (("noisy", "exact"), ("clean", "exact"), ("clean", "cheap"))
+            for last in (True, False)
+        ]
+        for mode, grad, last in rows:
+            base = GuidanceParams(mode=mode, grad=grad, q_star=problem.q_star, scheduler=kind, steps=steps,
+                                  last_step=last, rho=0.0)
+            best_rho, best = 0.0, None
+            if mode != "none":
+                for rho in rho_grid:
+                    score = evaluate(model, problem, base.replace(rho=rho), calibration)
+                    if best is None or (score["clear_rate"], score["mean_min_dist"]) > (best["clear_rate"], best["mean_min_dist"]):
+                        best_rho, best = rho, score
+            final = evaluate(model, problem, base.replace(rho=best_rho), reported)
+            row = {"scheduler": kind, "steps": steps, "mode": mode, "last_step": last, "rho": best_rho,
+                   "clear_rate": final["clear_rate"], "mean_min_dist": round(final["mean_min_dist"], 4)}
+            if mode == "clean":
+                row["grad"] = grad
+            if best is not None:
+                row["calibration_clear_rate"] = best["clear_rate"]
+            results.append(row)
+            if progress:
+                progress(str(row))
+    return {
+        "rho": {"grid": list(rho_grid), "selection": f"best clear rate on calibration seeds 0..{n_calibration - 1}"},
+        "q_star": problem.q_star,
+        "radius": problem.radius,
+        "samples_per_row": n_samples,
+        "results": results,
+    }
