@@ -20,7 +20,7 @@ import numpy as np
 import pybullet as p
 
 # The point the views look at: the middle of the robot's side of the table.
-LOOK_AT = np.array([0.50, 0.0, 0.05])
+LOOK_AT = np.array([0.42, 0.0, 0.12])
 
 
 def look_at(eye: np.ndarray, target: np.ndarray, up=(0.0, 0.0, 1.0)) -> np.ndarray:
@@ -183,9 +183,9 @@ def _orbit(azimuth_deg: float, elevation_deg: float, distance: float) -> np.ndar
 
 # Named views: (azimuth, elevation, distance, vertical field of view).
 VIEWS: dict[str, tuple[float, float, float, float]] = {
-    "front": (0.0, 35.0, 1.05, 55.0),
-    "front_left": (35.0, 38.0, 1.05, 55.0),
-    "front_right": (-35.0, 38.0, 1.05, 55.0),
+    "front": (0.0, 40.0, 1.05, 55.0),
+    "front_left": (35.0, 42.0, 1.05, 55.0),
+    "front_right": (-35.0, 42.0, 1.05, 55.0),
     "overhead": (0.0, 70.0, 1.0, 55.0),
 }
 TRAINING_VIEW = "front"

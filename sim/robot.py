@@ -15,7 +15,10 @@ fast-moving two-finger grasp; the attachment keeps the scripted experts repeatab
 
 from __future__ import annotations
 
+import os
+import re
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pybullet as p
@@ -39,6 +42,55 @@ WORKSPACE_LOW = np.array([0.20, -0.55, 0.0])
 WORKSPACE_HIGH = np.array([0.85, 0.55, 0.75])
 
 
+VISUAL_TRIANGLES = 2500  # per link mesh of the rendering copy
+
+
+def panda_urdf(*, simplified: bool = True) -> str:
+    """Path of the Panda URDF pybullet loads.
+
+    ``simplified``: a cached copy whose visual meshes are decimated (open3d quadric
+    decimation) from 102k to about 20k triangles in all. TinyRenderer's cost grows with
+    triangles, not pixels: a 120x120 frame drops from about 15 ms to a few ms, and at
+    that resolution the decimated links look the same. Collision meshes are the
+    originals. The studio's viewer loads the original URDF.
+    """
+    original = Path(pybullet_data.getDataPath()) / "franka_panda" / "panda.urdf"
+    if not simplified:
+        return str(original)
+    from sim._mesh_cache import cache_dir
+
+    out = cache_dir().parent / f"panda_render_{VISUAL_TRIANGLES}"
+    urdf = out / "panda.urdf"
+    if urdf.exists():
+        return str(urdf)
+    import open3d as o3d
+    import trimesh
+
+    tmp = out.with_name(out.name + f".tmp{os.getpid()}")
+    (tmp / "visual").mkdir(parents=True, exist_ok=True)
+    text = original.read_text()
+    src = original.parent / "meshes"
+
+    def visual(match: re.Match) -> str:
+        name = match.group(1)
+        mesh = trimesh.load(src / "visual" / name, force="mesh")
+        o3 = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(mesh.vertices), o3d.utility.Vector3iVector(mesh.faces))
+        o3 = o3.simplify_quadric_decimation(target_number_of_triangles=VISUAL_TRIANGLES)
+        trimesh.Trimesh(np.asarray(o3.vertices), np.asarray(o3.triangles)).export(tmp / "visual" / name)
+        return f'filename="{out / "visual" / name}"'
+
+    text = re.sub(r'filename="package://meshes/visual/([^"]+)"', visual, text)
+    text = re.sub(r'filename="package://meshes/collision/([^"]+)"', lambda m: f'filename="{src / "collision" / m.group(1)}"', text)
+    (tmp / "panda.urdf").write_text(text)
+    try:
+        os.rename(tmp, out)  # atomic publish; another process may have won the race
+    except OSError:
+        import shutil
+
+        shutil.rmtree(tmp, ignore_errors=True)
+    return str(urdf)
+
+
 @dataclass
 class JointLimits:
     lower: np.ndarray
@@ -56,7 +108,7 @@ class Panda:
         self.cid = cid
         p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=cid)
         self.body = p.loadURDF(
-            "franka_panda/panda.urdf",
+            panda_urdf(),
             basePosition=base_position,
             useFixedBase=True,
             flags=p.URDF_USE_SELF_COLLISION_EXCLUDE_PARENT,
