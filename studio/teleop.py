@@ -1,0 +1,458 @@
+"""Teleoperated demonstration capture: one controller that turns operator input into
+absolute end-effector targets at the control rate, and records episodes into the store.
+
+Inputs (any thread): twists from the WebSocket device page, the viser jog buttons or a
+server-side SpaceMouse (:mod:`studio.teleop_devices`), and pose goals from the viser gizmo.
+The control loop (:meth:`TeleopController.start`, ``env.control_hz`` = 10 Hz) integrates
+them with speed limits (0.25 m/s, 0.6 rad/s, diffusion_policy's values), a deadzone, a
+leash that keeps the target near the measured grasp point, and a watchdog that stops the
+arm when twists stop for 200 ms. Each tick sends one action to ``sim.Env.step``: the
+commanded target (position 3, rotation 6-D 6, gripper 1), the representation the scripted
+expert records, so teleop and scripted demos train the same policy.
+
+Recording follows ``demos.collect``: row ``t`` holds the observation and raw simulator
+state before action ``t``; the episode starts at its first recorded step; a save appends it
+atomically through :class:`demos.store.DemoStore` with source ``teleop``.
+
+Timeline of one tick (``dt = 1 / control_hz``)::
+
+    inputs ── read twist (stale > 200 ms -> zero) ── target += v * dt ── record (obs_t, a_t)
+          ── env.step(a_t) -> obs_{t+1}, success ── snapshot state ── listeners (viser)
+
+Threads: the 10 Hz loop, viser callbacks and the FastAPI WebSocket call in concurrently.
+``_inputs`` (a short lock) guards operator input; ``_lock`` guards the simulator and the
+recording; the published state is an immutable snapshot, read without a lock.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from demos.recording import EpisodeRecorder, episode_record
+from demos.store import SIM_STATE, DemoStore, StoreError
+from sim.robot import WORKSPACE_HIGH, WORKSPACE_LOW
+from sim.rotations import quat_to_rot6d
+from studio.teleop_messages import (
+    ErrorMessage,
+    GripperMessage,
+    MessageError,
+    RecordMessage,
+    RecordReply,
+    ResetMessage,
+    StateMessage,
+    TwistMessage,
+    parse_client_message,
+)
+
+DEFAULT_TARGET_EPISODES = 40  # demonstrations per task in the paper
+DEFAULT_STORE = "demos/{task}.zarr"
+
+StateListener = Callable[[dict[str, Any]], None]
+
+
+@dataclass(frozen=True)
+class TeleopLimits:
+    """How operator input becomes motion."""
+
+    # Speed at a full-scale (|component| = 1) twist.
+    max_linear: float = 0.25  # m/s
+    max_angular: float = 0.6  # rad/s
+    # Input shaping.
+    deadzone: float = 0.05  # components below this are zero; the rest rescale to [0, 1]
+    watchdog_s: float = 0.2  # no twist for this long -> the arm stops
+    leash: float = 0.10  # metres the commanded target may lead the measured grasp point
+    # One driver at a time: another source may take over after the driver idles this long.
+    lease_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not (self.max_linear > 0 and self.max_angular > 0):
+            raise ValueError(f"speed limits must be positive, got {self.max_linear=} {self.max_angular=}")
+        if not 0 <= self.deadzone < 1:
+            raise ValueError(f"deadzone must lie in [0, 1), got {self.deadzone=}")
+        if self.watchdog_s <= 0 or self.leash <= 0 or self.lease_s < 0:
+            raise ValueError(f"got {self.watchdog_s=}, {self.leash=}, {self.lease_s=}; all must be positive")
+
+
+class TeleopError(Exception):
+    """A request the controller refuses in its current state; the text says what would work."""
+
+
+def _shape(v: np.ndarray, deadzone: float) -> np.ndarray:
+    """Zero components inside the deadzone and rescale the rest so 1 stays 1."""
+    mag = np.abs(v)
+    out = np.where(mag < deadzone, 0.0, np.sign(v) * (mag - deadzone) / (1.0 - deadzone))
+    return np.clip(out, -1.0, 1.0)
+
+
+class TeleopController:
+    """Drives one ``sim.Env`` from operator input and records teleop episodes.
+
+    Args:
+        task: task name of ``sim.tasks``.
+        store_path: the demonstration store; ``{task}`` is replaced by the task name.
+        seed: first scene seed; a save moves on to the next seed, a discard restores the scene.
+        target_episodes: episodes per task the operator aims for (shown with the counter).
+        limits: speed limits, deadzone, watchdog, leash and control lease.
+        camera, n_points, scene_cloud: observation settings, as in ``demos.collect`` (keep
+            them equal to the scripted store's so both kinds of episode share one store).
+        max_episode_steps: recording stops adding steps beyond this (memory bound).
+        durable: fsync the store's files on save.
+        clock: monotonic seconds (tests may pass their own).
+    """
+
+    def __init__(
+        self,
+        task: str = "pour",
+        *,
+        store_path: str | Path = DEFAULT_STORE,
+        seed: int = 0,
+        target_episodes: int = DEFAULT_TARGET_EPISODES,
+        limits: TeleopLimits = TeleopLimits(),
+        camera: str = "front",
+        n_points: int = 256,
+        scene_cloud: bool = True,
+        max_episode_steps: int = 3000,
+        durable: bool = True,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        if target_episodes < 1:
+            raise ValueError(f"target_episodes must be at least 1, got {target_episodes=}")
+        self.limits = limits
+        self.target_episodes = target_episodes
+        self.max_episode_steps = max_episode_steps
+        self._store_template = str(store_path)
+        self._env_options = dict(camera=camera, n_points=n_points, scene_cloud=scene_cloud)
+        self._durable = durable
+        self._clock = clock
+        self._lock = threading.RLock()  # simulator + recording
+        self._inputs = threading.Lock()  # operator input (held briefly)
+        self._listeners: list[StateListener] = []
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self.env: Any = None
+        self._state: dict[str, Any] = {}
+        with self._lock:
+            self._load_task(task, seed)
+
+    # Task and scene -------------------------------------------------------------------
+
+    def store_path(self, task: str | None = None) -> Path:
+        """The store this task's episodes are saved to."""
+        return Path(self._store_template.format(task=task or self.task)).expanduser()
+
+    @property
+    def task(self) -> str:
+        return self.env.task.name
+
+    def _load_task(self, task: str, seed: int) -> None:
+        import sim
+
+        names = sim.task_names()
+        if task not in names:
+            raise TeleopError(f"no task named {task!r}; the tasks are {', '.join(names)}")
+        if self.env is not None:
+            self.env.close()
+        self.env = sim.Env(task, **self._env_options)
+        self._episodes = self._count_episodes(task)
+        self._reset_scene(seed)
+
+    def _count_episodes(self, task: str) -> int:
+        try:
+            with DemoStore.open(self.store_path(task), "r") as store:
+                return sum(1 for r in store.records() if r.get("task") == task)
+        except StoreError:
+            return 0
+
+    def _reset_scene(self, seed: int) -> None:
+        """New scene; the target starts at the measured pose; input and recording cleared."""
+        self._obs = self.env.reset(seed)
+        pos, quat = self.env.robot.tcp_pose()
+        self._pos, self._rot = np.array(pos, float), Rotation.from_quat(quat)
+        self._recorder: EpisodeRecorder | None = None
+        self._scene: dict[str, Any] | None = None
+        self._success = bool(self.env.task.success(self.env))
+        self._success_seen = False
+        self._sources: set[str] = set()
+        self._problem: str | None = None
+        with self._inputs:
+            self._twist = np.zeros(6)
+            self._twist_time = -math.inf
+            self._goal: tuple[np.ndarray, Rotation] | None = None
+            self._gripper_closed = bool(self.env.robot.gripper_closed)
+            self._owner: str | None = None
+            self._owner_time = -math.inf
+            self._driven_by: str | None = None
+        self._closed = self._gripper_closed
+        self._publish(moving=False)
+
+    # Operator input (any thread, never waits for a simulation step) -----------------------
+
+    def _claim(self, source: str, now: float) -> bool:
+        """Take or keep the drive for ``source``; False when another source holds it."""
+        if self._owner in (None, source) or now - self._owner_time > self.limits.lease_s:
+            self._owner, self._owner_time = source, now
+            return True
+        return False
+
+    def _refused(self) -> TeleopError:
+        return TeleopError(
+            f"{self._owner} is driving the arm; it can be taken over after {self.limits.lease_s:g} s without motion"
+        )
+
+    def twist(self, linear: Any, angular: Any, *, source: str) -> None:
+        """Command a normalised twist (components in [-1, 1]) for the next 200 ms."""
+        v = _shape(np.concatenate([np.asarray(linear, float), np.asarray(angular, float)]), self.limits.deadzone)
+        now = self._clock()
+        with self._inputs:
+            if not np.any(v):
+                if self._owner in (None, source):  # a zero from the driver stops it;
+                    self._twist, self._twist_time = v, now  # others' idle streams are ignored
+                return
+            if not self._claim(source, now):
+                raise self._refused()
+            self._twist, self._twist_time, self._goal = v, now, None
+
+    def set_goal(self, position: Any, quat_xyzw: Any, *, source: str) -> None:
+        """Move the target toward this pose at the speed limits (the gizmo)."""
+        pos = np.clip(np.asarray(position, float).reshape(3), WORKSPACE_LOW, WORKSPACE_HIGH)
+        if not np.all(np.isfinite(pos)):
+            raise TeleopError(f"goal position must be finite, got {position!r}")
+        rot = Rotation.from_quat(np.asarray(quat_xyzw, float).reshape(4))
+        with self._inputs:
+            if not self._claim(source, self._clock()):
+                raise self._refused()
+            self._goal = (pos, rot)
+            self._twist = np.zeros(6)
+
+    def gripper(self, command: str, *, source: str) -> None:
+        """``open``, ``close`` or ``toggle`` the gripper command."""
+        table = {"open": lambda c: False, "close": lambda c: True, "toggle": lambda c: not c}
+        if command not in table:
+            raise TeleopError(f"gripper command must be open, close or toggle, got {command!r}")
+        with self._inputs:
+            self._gripper_closed = table[command](self._gripper_closed)
+            self._sources.add(source)
+
+    # Recording -------------------------------------------------------------------------
+
+    def record(self, action: str) -> RecordReply:
+        """``start`` an episode, ``save`` it to the store, or ``discard`` it."""
+        with self._lock:
+            if action == "start":
+                if self._recorder is not None:
+                    raise TeleopError("already recording; save or discard this episode first")
+                self._recorder, self._scene, self._success_seen = EpisodeRecorder(), None, False
+                self._sources = set()
+                self._publish()
+                return RecordReply(status="started")
+            if self._recorder is None:
+                raise TeleopError(f"not recording, so nothing to {action}; send record start first")
+            if action == "discard":
+                length = len(self._recorder)
+                self._reset_scene(self.env.seed)
+                return RecordReply(status="discarded", length=length)
+            if action == "save":
+                return self._save()
+            raise TeleopError(f"record action must be start, save or discard, got {action!r}")
+
+    def _save(self) -> RecordReply:
+        rec = self._recorder
+        if len(rec) == 0:
+            raise TeleopError("the episode has no steps yet; drive the arm for a moment, then save")
+        meta = episode_record(
+            self.env,
+            source="teleop",
+            success=self._success,
+            scene=self._scene,
+            sim_state_dim=rec.sim_state_dim,
+            success_during=bool(self._success_seen or self._success),
+            devices=sorted(self._sources),
+        )
+        path = self.store_path()
+        try:
+            with DemoStore.open(path, "a", durable=self._durable) as store:
+                width = store.keys[SIM_STATE][1] if len(store) and SIM_STATE in store.keys else None
+                index = store.append(rec.arrays(sim_state_width=width), meta)
+        except (StoreError, ValueError) as exc:
+            raise TeleopError(f"could not save to {path}: {exc}; the episode is still recording, try again") from None
+        self._episodes += 1
+        length, success = len(rec), self._success
+        self._reset_scene(self.env.seed + 1)
+        return RecordReply(status="saved", episode=index, length=length, success=success)
+
+    def reset(self, seed: int | None = None, task: str | None = None) -> None:
+        """A new scene (the next seed by default), optionally of another task."""
+        with self._lock:
+            if self._recorder is not None:
+                raise TeleopError("recording; save or discard the episode before a reset")
+            if task is not None and task != self.task:
+                self._load_task(task, 0 if seed is None else seed)
+            else:
+                self._reset_scene(self.env.seed + 1 if seed is None else seed)
+
+    # The control loop ------------------------------------------------------------------
+
+    def _next_target(self, now: float, dt: float) -> tuple[bool, str | None]:
+        """Advance the commanded pose by one tick of input; returns (moving, driver)."""
+        lim = self.limits
+        with self._inputs:
+            if now - self._twist_time > lim.watchdog_s:
+                self._twist = np.zeros(6)  # the watchdog: the stream stopped
+            twist, goal, owner = self._twist.copy(), self._goal, self._owner
+            closed = self._gripper_closed
+        self._closed = closed
+        if goal is not None:
+            delta = goal[0] - self._pos
+            dist = float(np.linalg.norm(delta))
+            self._pos = self._pos + delta * min(1.0, lim.max_linear * dt / max(dist, 1e-12))
+            rel = goal[1] * self._rot.inv()
+            angle = float(rel.magnitude())
+            frac = min(1.0, lim.max_angular * dt / max(angle, 1e-12))
+            self._rot = Rotation.from_rotvec(rel.as_rotvec() * frac) * self._rot
+            if dist < 1e-4 and angle < 1e-3:
+                with self._inputs:
+                    if self._goal is goal:
+                        self._goal = None
+            moving = True
+        else:
+            self._pos = self._pos + twist[:3] * lim.max_linear * dt
+            self._rot = Rotation.from_rotvec(twist[3:] * lim.max_angular * dt) * self._rot
+            moving = bool(np.any(twist))
+        self._pos = np.clip(self._pos, WORKSPACE_LOW, WORKSPACE_HIGH)
+        measured = np.asarray(self._obs.robot.ee_position, float)
+        lead = self._pos - measured
+        if np.linalg.norm(lead) > lim.leash:  # blocked or lagging: do not wind up
+            self._pos = measured + lead * (lim.leash / np.linalg.norm(lead))
+        return moving, owner if moving else None
+
+    def tick(self) -> dict[str, Any]:
+        """One control step: integrate input, record, step the simulator; returns the state."""
+        with self._lock:
+            moving, driver = self._next_target(self._clock(), self.env.dt)
+            action = np.concatenate([self._pos, quat_to_rot6d(self._rot.as_quat()), [float(self._closed)]])
+            rec = self._recorder
+            if rec is not None and len(rec) < self.max_episode_steps:
+                if self._scene is None:
+                    self._scene = self.env.scene_description()  # the episode starts here
+                rec.add(self._obs, action.astype(np.float32), self.env.get_state())
+                if driver is not None:
+                    self._sources.add(driver)
+            self._obs, info = self.env.step(action)
+            self._success = bool(info.success)
+            self._success_seen = self._success_seen or self._success
+            self._problem = info.reason
+            if rec is not None and len(rec) >= self.max_episode_steps:
+                self._problem = f"episode reached {self.max_episode_steps} steps; save or discard it"
+            state = self._publish(moving=moving)
+        for fn in list(self._listeners):
+            try:
+                fn(state)
+            except Exception:  # a broken view must not stop the arm
+                pass
+        return state
+
+    def start(self) -> "TeleopController":
+        """Run :meth:`tick` at the control rate on a background thread."""
+        if self._thread is not None and self._thread.is_alive():
+            return self
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="teleop-loop", daemon=True)
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            self.tick()
+            period = 1.0 / self.env.control_hz
+            next_t += period
+            wait = next_t - time.monotonic()
+            if wait < -period:  # fell behind (a save, a task change): do not catch up in a burst
+                next_t, wait = time.monotonic(), 0.0
+            self._stop.wait(max(0.0, wait))
+
+    def stop(self) -> None:
+        """Stop the control loop (the scene stays)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            self._thread = None
+
+    def close(self) -> None:
+        """Stop the loop and release the simulator. An unsaved recording is dropped."""
+        self.stop()
+        with self._lock:
+            if self.env is not None:
+                self.env.close()
+
+    def __enter__(self) -> "TeleopController":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # State -----------------------------------------------------------------------------
+
+    def add_listener(self, fn: StateListener) -> None:
+        """Call ``fn(state)`` after every tick (on the loop's thread; keep it short)."""
+        self._listeners.append(fn)
+
+    def _publish(self, *, moving: bool | None = None) -> dict[str, Any]:
+        robot = self._obs.robot
+        state = StateMessage(
+            ee_position=tuple(float(x) for x in robot.ee_position),
+            ee_target=tuple(float(x) for x in self._pos),
+            ee_quaternion=tuple(float(x) for x in self._rot.as_quat()),
+            gripper=float(robot.gripper_opening),
+            gripper_closed=bool(getattr(self, "_closed", self.env.robot.gripper_closed)),
+            recording=self._recorder is not None,
+            steps=len(self._recorder) if self._recorder is not None else 0,
+            episodes=self._episodes,
+            target_episodes=self.target_episodes,
+            task=self.task,
+            instruction=self.env.instruction,
+            seed=int(self.env.seed),
+            success=self._success,
+            moving=bool(self._state.get("moving", False) if moving is None else moving),
+            problem=self._problem,
+        ).model_dump(mode="json")
+        self._state = state
+        return state
+
+    def state_message(self) -> dict[str, Any]:
+        """The latest state message (a snapshot; cheap, never waits for the simulator)."""
+        return dict(self._state)
+
+    # The wire --------------------------------------------------------------------------
+
+    def handle_message(self, message: str | bytes | dict[str, Any], *, source: str = "ws") -> dict[str, Any] | None:
+        """Apply one client message; returns the reply to send back, or None.
+
+        Twists and gripper commands have no reply (the state stream shows their effect);
+        record messages answer with a record reply, resets with the new state; a malformed
+        or refused message answers with an error message and changes nothing.
+        """
+        try:
+            msg = parse_client_message(message)
+            if isinstance(msg, TwistMessage):
+                self.twist(msg.linear, msg.angular, source=source)
+                return None
+            if isinstance(msg, GripperMessage):
+                self.gripper(msg.command, source=source)
+                return None
+            if isinstance(msg, RecordMessage):
+                return self.record(msg.action).model_dump(mode="json")
+            if isinstance(msg, ResetMessage):
+                self.reset(msg.seed, msg.task)
+                return self.state_message()
+        except (MessageError, TeleopError) as exc:
+            return ErrorMessage(error=str(exc)).model_dump(mode="json")
+        raise AssertionError(f"unhandled message {msg!r}")  # the schema and this table disagree
