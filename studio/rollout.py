@@ -1,0 +1,265 @@
+"""The one closed loop: env -> clouds -> policy -> guided sample -> env, for any number of sides.
+
+The studio, evaluation and teleop all run policies through :class:`ClosedLoop`. It drives
+``B`` simulations (the studio's two sides: guided and unguided) in lockstep from the same
+seed, and every inference is **one** batched :meth:`policy.DiffusionPolicyModel.sample`
+call with one seed, so all members share the initial noise ``A_T`` and every ``z``: what
+differs between the sides is the guidance alone (at ``rho = 0`` the sides are identical).
+
+Timeline per side (To = 2, Ta = 16, Tx = 8; as in :mod:`policy.rollout`)::
+
+    observations   |o0|o1|
+    predicted      |a0|a1|a2|a3|a4|a5|a6|a7|a8|a9|...|a15|
+    executed          |a1|a2|a3|a4|a5|a6|a7|a8|
+                       ^ the first executed action belongs to the newest observation
+
+Time is simulated: :meth:`ClosedLoop.step` runs an inference when the action queue is
+empty and only then steps physics, so a slow guidance setting slows the rollout instead
+of breaking it. ``C_ob`` (the obstacle point nearest to each side's end-effector) is
+refreshed at every inference (paper Sec. "Cost guided generation").
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any, Iterable, Sequence
+
+import numpy as np
+import torch
+
+from policy import POINTS, STATE, DiffusionPolicyModel, GuidanceParams, SampleResult, closest_obstacle_point
+
+
+@dataclass
+class SideFigures:
+    """Live figures of one side: what the audience reads next to each simulation."""
+
+    step: int = 0
+    collisions: int = 0  # control steps during which an obstacle was touched
+    min_clearance: float = math.inf  # metres, over the rollout so far
+    clearance: float = math.inf  # metres, at the last step
+    success: bool = False
+    done: bool = False
+    reason: str | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-JSON form (infinite clearance as None)."""
+        finite = lambda x: None if not math.isfinite(x) else round(float(x), 4)  # noqa: E731
+        return {"step": self.step, "collisions": self.collisions, "min_clearance": finite(self.min_clearance),
+                "clearance": finite(self.clearance), "success": self.success, "done": self.done,
+                "reason": self.reason}
+
+
+@dataclass
+class Inference:
+    """One batched inference: what it sampled, from where, with which guidance.
+
+    Attributes:
+        result: the sample (``actions (B, Ta, Da)``, and the history when recorded).
+        guidance: per side, the GuidanceParams actually used (mode ``none`` without obstacles).
+        c_ob: (B, 3) closest obstacle point per side, or None when no side sees an obstacle.
+        ee_position: (B, 3) end-effector positions when the inference ran.
+        control_step: the control step at which it ran.
+        wall_s: seconds the sample call took.
+        start: index of the first executed action in the horizon (``To - 1``).
+        n_executed: executed action steps ``Tx``.
+    """
+
+    result: SampleResult
+    guidance: list[GuidanceParams]
+    c_ob: np.ndarray | None
+    ee_position: np.ndarray
+    control_step: int
+    wall_s: float
+    start: int
+    n_executed: int
+
+
+@dataclass
+class _Side:
+    env: Any  # sim.Env
+    guidance: GuidanceParams
+    history: deque = field(default_factory=deque)
+    obs: Any = None  # latest sim.Observation
+    figures: SideFigures = field(default_factory=SideFigures)
+    trail: list[np.ndarray] = field(default_factory=list)  # executed end-effector positions
+
+
+class ClosedLoop:
+    """``B`` simulations stepped in lockstep by one batched, guided policy.
+
+    Args:
+        model: the diffusion model (see :func:`policy.load_model`).
+        envs: one ``sim.Env`` per side, all of the same task.
+        guidance: one GuidanceParams per side. All sides run with the first side's
+            ``scheduler`` and ``steps`` (one sample batch shares them).
+        record_history: keep the denoising history of every inference (the animation).
+        seed: seeds the per-inference noise seeds (same seed -> same rollouts).
+    """
+
+    def __init__(
+        self,
+        model: DiffusionPolicyModel,
+        envs: Sequence[Any],
+        *,
+        guidance: Sequence[GuidanceParams],
+        record_history: bool = True,
+        seed: int = 0,
+    ) -> None:
+        if len(envs) < 1 or len(envs) != len(guidance):
+            raise ValueError(f"need one guidance per env, got {len(envs)} envs and {len(guidance)} guidance settings")
+        tasks = {env.task.name for env in envs}
+        if len(tasks) != 1:
+            raise ValueError(f"all sides must run the same task, got {sorted(tasks)}")
+        self.model = model.eval()
+        self.config = model.config
+        self.record_history = record_history
+        self.sides = [_Side(env, g, deque(maxlen=self.config.n_obs_steps)) for env, g in zip(envs, guidance)]
+        self._queue: deque[np.ndarray] = deque()  # (B, Da) actions, one row per side
+        self._seed = seed
+        self._rng = np.random.default_rng(seed)
+        self.last_inference: Inference | None = None
+        self.n_inferences = 0
+        self.control_step = 0
+        self.sim_time = 0.0
+
+    # ----- set-up -----
+    @property
+    def task(self) -> str:
+        """The task every side runs."""
+        return self.sides[0].env.task.name
+
+    @property
+    def envs(self) -> list[Any]:
+        """The sides' simulations, in side order."""
+        return [s.env for s in self.sides]
+
+    def set_guidance(self, side: int, params: GuidanceParams) -> None:
+        """Guidance of ``side`` from the next inference on (the running rollout continues)."""
+        if not isinstance(params, GuidanceParams):
+            raise TypeError(f"guidance must be a GuidanceParams, got {type(params).__name__}")
+        self.sides[side].guidance = params
+
+    def reset(self, seed: int, *, obstacles: Iterable[Any] = (), perturb: Any = None, noise_seed: int | None = None) -> None:
+        """Reset every side to the same scene ``seed`` (with the same obstacles)."""
+        obstacles = list(obstacles)
+        for side in self.sides:
+            side.obs = side.env.reset(seed, obstacles=obstacles, perturb=perturb)
+            side.history.clear()
+            side.history.append(self._policy_step(side.obs))
+            side.figures = SideFigures()
+            side.trail = [side.obs.robot.ee_position.copy()]
+        self._queue.clear()
+        self._rng = np.random.default_rng(self._seed if noise_seed is None else noise_seed)
+        self.last_inference = None
+        self.control_step = 0
+        self.sim_time = 0.0
+
+    def refresh_observations(self) -> None:
+        """Observe again after a scene edit (object added or moved) so the next inference sees it."""
+        for side in self.sides:
+            side.obs = side.env.observe()
+            if side.history:
+                side.history[-1] = self._policy_step(side.obs)
+
+    def _policy_step(self, obs: Any) -> dict[str, np.ndarray]:
+        return {POINTS: np.asarray(obs.points, np.float32), STATE: np.asarray(obs.state, np.float32)}
+
+    # ----- the loop -----
+    @property
+    def done(self) -> bool:
+        """Every side has finished (success, failure, or its step limit)."""
+        return all(s.figures.done for s in self.sides)
+
+    @property
+    def needs_inference(self) -> bool:
+        """The next :meth:`step` starts with an inference."""
+        return not self._queue
+
+    def infer(self) -> Inference:
+        """Run one batched inference for all sides and queue its executed actions."""
+        cfg = self.config
+        to = cfg.n_obs_steps
+        batch: dict[str, list[np.ndarray]] = {POINTS: [], STATE: []}
+        for side in self.sides:
+            hist = list(side.history)
+            hist = [hist[0]] * (to - len(hist)) + hist  # pad at episode start
+            batch[POINTS].append(np.stack([h[POINTS] for h in hist]))  # (To, N, 3)
+            batch[STATE].append(np.stack([h[STATE] for h in hist]))  # (To, Ds)
+        obs = {k: np.stack(v) for k, v in batch.items()}  # (B, To, ...)
+        ee = np.stack([s.obs.robot.ee_position for s in self.sides]).astype(np.float32)  # (B, 3)
+        params, c_ob = self._member_guidance(ee)
+        seed = int(self._rng.integers(0, 2**62))  # one seed: every member shares A_T and each z
+        t0 = time.perf_counter()
+        with torch.no_grad():
+            cond = self.model.encode_obs(obs)
+        result = self.model.sample(obs, guidance=params, c_ob=c_ob, seed=seed,
+                                   return_history=self.record_history, cond=cond)
+        wall = time.perf_counter() - t0
+        start = to - 1
+        for row in range(cfg.n_action_steps):
+            self._queue.append(result.actions[:, start + row].astype(np.float32))  # (B, Da)
+        self.n_inferences += 1
+        self.last_inference = Inference(result, params, c_ob, ee, self.control_step, wall, start, cfg.n_action_steps)
+        return self.last_inference
+
+    def _member_guidance(self, ee: np.ndarray) -> tuple[list[GuidanceParams], np.ndarray | None]:
+        first = self.sides[0].guidance
+        params, c_obs = [], []
+        for side, ee_i in zip(self.sides, ee):
+            g = side.guidance.replace(scheduler=first.scheduler, steps=first.steps)
+            cloud = side.obs.obstacle_points
+            if cloud is not None and len(cloud) > 0:
+                c_obs.append(closest_obstacle_point(cloud, ee_i))
+            else:
+                c_obs.append(None)
+                g = g.replace(mode="none")
+            params.append(g)
+        if all(c is None for c in c_obs):
+            return params, None
+        c_ob = np.stack([c if c is not None else e for c, e in zip(c_obs, ee)]).astype(np.float32)
+        return params, c_ob
+
+    def step(self) -> list[Any]:
+        """One control step on every side that is not done (an inference first when needed).
+
+        Returns:
+            Per side, the ``sim.StepInfo`` of this step (None for a side that was already done).
+        """
+        if self.needs_inference:
+            self.infer()
+        actions = self._queue.popleft()  # (B, Da)
+        infos: list[Any] = []
+        for side, action in zip(self.sides, actions):
+            if side.figures.done:
+                infos.append(None)
+                continue
+            side.obs, info = side.env.step(action)
+            side.history.append(self._policy_step(side.obs))
+            side.trail.append(side.obs.robot.ee_position.copy())
+            f = side.figures
+            f.step += 1
+            f.collisions = side.env.collision_steps
+            f.clearance = info.min_clearance
+            f.min_clearance = min(f.min_clearance, info.min_clearance)
+            f.success = f.success or info.success
+            f.done, f.reason = info.done, info.reason
+            infos.append(info)
+        self.control_step += 1
+        self.sim_time += self.sides[0].env.dt
+        return infos
+
+    def run(self, n_steps: int) -> list[SideFigures]:
+        """Step up to ``n_steps`` control steps (fewer when every side is done); returns the figures."""
+        for _ in range(n_steps):
+            if self.done:
+                break
+            self.step()
+        return [s.figures for s in self.sides]
+
+    def figures(self) -> list[SideFigures]:
+        """The current figures of every side."""
+        return [s.figures for s in self.sides]

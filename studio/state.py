@@ -1,0 +1,351 @@
+"""The studio's shared state: the policy it runs, the side-by-side loop, and the thread that steps it.
+
+One :class:`StudioState` per process. The HTTP API and every client's GUI change it only
+through its methods, which hold :attr:`StudioState.lock` (pybullet clients are not
+thread-safe, so scene edits and control steps never overlap). :class:`Runner` steps the
+loop in a background thread: start / pause / single-step / slow motion, simulated time
+(it waits for inference), and the achieved real-time factor.
+
+Policy source (:func:`task_model`): the shipped checkpoint ``studio/checkpoints/<task>/``
+from the skill registry when it holds weights; otherwise a clearly labelled UNTRAINED
+policy of the default configuration with random weights (seeded) and normalisers set
+from the workcell's reachable region, so that the studio starts with no training and no
+network. The checkpoint is picked up at the next reset once it appears.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import torch
+
+from policy import DiffusionPolicyModel, GuidanceParams, LinearNormalizer, PolicyConfig, load_model
+from studio.rollout import ClosedLoop
+
+SIDE_LABELS = ("guided", "unguided")
+SPEEDS = {"real time": 1.0, "slow motion (1/4)": 0.25, "as fast as possible": 0.0}
+
+
+@dataclass(frozen=True)
+class PolicySource:
+    """Where the running model came from: a checkpoint folder, or untrained random weights."""
+
+    label: str
+    checkpoint: Path | None
+    untrained: bool
+
+
+def untrained_model(config: PolicyConfig, home_state: np.ndarray, *, seed: int = 0) -> DiffusionPolicyModel:
+    """A model of ``config`` with random weights (seeded), normalisers around the workcell.
+
+    Positions normalise over a box in front of the robot, the rotation stays near the home
+    orientation (so the untrained arm wanders without twisting its wrist), the gripper over
+    [0, 1]. Useful until a checkpoint for the task exists; the studio labels it UNTRAINED.
+    """
+    home = np.asarray(home_state, np.float32)
+    centre = np.concatenate([[0.5, 0.0, 0.22], home[3:9], [0.5]]).astype(np.float32)
+    half = np.concatenate([[0.15, 0.22, 0.12], np.full(6, 0.01), [0.5]]).astype(np.float32)
+    state_half = half.copy()
+    state_half[9] = 0.04
+    state_centre = centre.copy()
+    state_centre[9] = 0.04
+    torch.manual_seed(seed)
+    model = DiffusionPolicyModel(
+        config,
+        action_normalizer=LinearNormalizer(torch.tensor(centre), torch.tensor(half), margin=config.normalizer_margin),
+        state_normalizer=LinearNormalizer(torch.tensor(state_centre), torch.tensor(state_half)),
+        points_normalizer=LinearNormalizer(torch.tensor([0.5, 0.0, 0.1]), torch.tensor([0.35, 0.5, 0.3])),
+    )
+    return model.eval()
+
+
+def task_model(task: str, home_state: np.ndarray, *, config: PolicyConfig | None = None) -> tuple[DiffusionPolicyModel, PolicySource]:
+    """The model for ``task``: its shipped checkpoint when there is one, else an untrained one."""
+    from studio.skills import SKILLS
+
+    for skill in SKILLS.values():
+        if skill.task == task and skill.checkpoint is not None:
+            return load_model(skill.checkpoint), PolicySource(f"checkpoint {skill.checkpoint.name}/", skill.checkpoint, False)
+    cfg = config or PolicyConfig(task=task)
+    return untrained_model(cfg, home_state), PolicySource(
+        f"UNTRAINED POLICY (random weights, U-Net {cfg.unet_preset}): no checkpoint in studio/checkpoints/{task}/",
+        None, True)
+
+
+@dataclass
+class SideTrace:
+    """Per side, over the rollout: clearance per control step (for the plot)."""
+
+    steps: list[int] = field(default_factory=list)
+    clearance: list[float] = field(default_factory=list)
+
+
+class StudioState:
+    """Everything the API, the panels and the scene share.
+
+    Args:
+        task: the simulator task of both sides.
+        env_factory: ``task -> sim.Env`` (the studio passes small-image envs in tests).
+        policy_config: config for the untrained fallback policy (tiny in tests).
+    """
+
+    def __init__(self, task: str, *, env_factory: Callable[[str], Any], policy_config: PolicyConfig | None = None,
+                 seed: int = 0, obstacles: tuple[str, ...] = ("box",)) -> None:
+        self.lock = threading.RLock()
+        self.env_factory = env_factory
+        self.policy_config = policy_config
+        self.seed = seed
+        self.obstacles: list[Any] = list(obstacles)
+        self.plan: dict[str, Any] | None = None
+        self.instruction: str = ""
+        self.mode = "Deploy"  # or "Collect" (teleop)
+        self.version = 0  # bumped on every change the scene must rebuild for (reset, task, edit)
+        self.guidance_version = 0
+        self.listeners: list[Callable[[str], None]] = []
+        self._build(task)
+
+    # ----- construction -----
+    def _build(self, task: str) -> None:
+        envs = [self.env_factory(task) for _ in SIDE_LABELS]
+        envs[0].reset(self.seed)
+        model, source = task_model(task, envs[0].robot.state().vector, config=self.policy_config)
+        default = model.config.guidance if model.config.guidance.mode != "none" else GuidanceParams()
+        self.source = source
+        self.loop = ClosedLoop(model, envs, guidance=[default, default.replace(mode="none")], seed=self.seed)
+        self.loop.reset(self.seed, obstacles=self.obstacles)
+        self.traces = [SideTrace() for _ in SIDE_LABELS]
+        self.version += 1
+
+    @property
+    def task(self) -> str:
+        return self.loop.task
+
+    def notify(self, what: str) -> None:
+        """Tell listeners (scene, panels) that ``what`` changed: reset|guidance|plan|step."""
+        for fn in list(self.listeners):
+            try:
+                fn(what)
+            except Exception:  # a listener's failure must not stop the rollout
+                import traceback
+
+                traceback.print_exc()
+
+    # ----- guidance -----
+    @property
+    def guidance(self) -> GuidanceParams:
+        """Guidance of the guided side (side 0)."""
+        return self.loop.sides[0].guidance
+
+    def set_guidance(self, params: GuidanceParams) -> None:
+        """New guidance for the guided side; the unguided side follows its scheduler and steps."""
+        with self.lock:
+            self.loop.set_guidance(0, params)
+            other = self.loop.sides[1].guidance
+            self.loop.set_guidance(1, other.replace(scheduler=params.scheduler, steps=params.steps))
+            self.guidance_version += 1
+        self.notify("guidance")
+
+    def set_compare_guidance(self, params: GuidanceParams) -> None:
+        """Guidance of the comparison side (side 1; mode none = the unguided baseline)."""
+        with self.lock:
+            self.loop.set_guidance(1, params.replace(scheduler=self.guidance.scheduler, steps=self.guidance.steps))
+            self.guidance_version += 1
+        self.notify("guidance")
+
+    # ----- scene -----
+    def reset(self, seed: int | None = None) -> None:
+        """Both sides back to the start of scene ``seed`` (default: the current seed)."""
+        with self.lock:
+            if seed is not None:
+                self.seed = int(seed)
+            if self.source.untrained:  # a checkpoint may have appeared since
+                from studio.skills import SKILLS
+
+                if any(s.task == self.task and s.checkpoint is not None for s in SKILLS.values()):
+                    self._build(self.task)
+            self.loop.reset(self.seed, obstacles=self.obstacles)
+            self._reapply_plan_roles()
+            self.traces = [SideTrace() for _ in SIDE_LABELS]
+            self.version += 1
+        self.notify("reset")
+
+    def set_task(self, task: str) -> None:
+        """Switch both sides (and the policy) to ``task``."""
+        with self.lock:
+            self.plan = None
+            self._build(task)
+        self.notify("reset")
+
+    def add_obstacle(self, spec: str, at: tuple[float, float] | None = None) -> str:
+        """Add an obstacle (category or mesh path) to both sides at the same place; returns its name."""
+        from sim import ObstacleRequest
+
+        with self.lock:
+            req = ObstacleRequest.parse(spec, at)
+            envs = self.loop.envs
+            name = envs[0].add_obstacle(req)
+            pos = envs[0].object_position(name)
+            for env in envs[1:]:
+                env.add_obstacle(ObstacleRequest.parse(spec, (float(pos[0]), float(pos[1]))))
+            self.loop.refresh_observations()
+            self.version += 1
+        self.notify("reset")
+        return name
+
+    def move_object(self, name: str, position: np.ndarray) -> None:
+        """Move ``name`` on both sides (the gizmo)."""
+        with self.lock:
+            for env in self.loop.envs:
+                env.move_object(name, np.asarray(position, float))
+            self.loop.refresh_observations()
+        self.notify("moved")
+
+    def set_camera(self, view: str) -> None:
+        """Observe both sides through camera ``view`` (front, shifted, ...)."""
+        from sim import make_camera
+
+        with self.lock:
+            for env in self.loop.envs:
+                env.camera = make_camera(view, width=env.image_size[0], height=env.image_size[1])
+            self.loop.refresh_observations()
+            self.version += 1
+        self.notify("reset")
+
+    # ----- instruction -----
+    def apply_plan(self, text: str) -> dict[str, Any]:
+        """Parse ``text`` for the current scene, mark its obstacles, and return the plan.
+
+        Raises:
+            studio.language.ParseError: the instruction cannot be carried out (message says why).
+        """
+        from studio.language import parse
+
+        with self.lock:
+            plan = parse(text, self.loop.envs[0].objects_json())
+            if plan.skill != self.task:
+                from studio.skills import get_skill
+
+                self.set_task(get_skill(plan.skill).task)
+            self.plan, self.instruction = plan.to_dict(), text
+            self._reapply_plan_roles()
+            self.loop.refresh_observations()
+            self.version += 1
+        self.notify("plan")
+        return self.plan
+
+    def _reapply_plan_roles(self) -> None:
+        if not self.plan:
+            return
+        for env in self.loop.envs:
+            for name in self.plan["obstacles"]:
+                if name in env.objects and env.objects[name].role != "target":
+                    env.objects[name].role = "obstacle"
+
+    # ----- stepping -----
+    def step_once(self) -> list[Any]:
+        """One control step of both sides (with an inference when the action queue is empty)."""
+        with self.lock:
+            inferred = self.loop.needs_inference
+            infos = self.loop.step()
+            for trace, side in zip(self.traces, self.loop.sides):
+                c = side.figures.clearance
+                trace.steps.append(side.figures.step)
+                trace.clearance.append(c if math.isfinite(c) else float("nan"))
+        self.notify("inference" if inferred else "step")
+        return infos
+
+    def snapshot(self) -> dict[str, Any]:
+        """``GET /api/rollouts/state``: per side the step, collisions, clearance and success."""
+        with self.lock:
+            inf = self.loop.last_inference
+            return {
+                "task": self.task,
+                "seed": self.seed,
+                "policy": self.source.label,
+                "untrained": self.source.untrained,
+                "control_step": self.loop.control_step,
+                "sim_time": round(self.loop.sim_time, 3),
+                "inferences": self.loop.n_inferences,
+                "last_inference_s": None if inf is None else round(inf.wall_s, 4),
+                "last_guidance": None if inf is None else [g.to_dict() for g in inf.guidance],
+                "done": self.loop.done,
+                "sides": [
+                    {"label": label, "guidance": side.guidance.to_dict(), **side.figures.to_dict()}
+                    for label, side in zip(SIDE_LABELS, self.loop.sides)
+                ],
+            }
+
+
+class Runner:
+    """Steps a :class:`StudioState` in a background thread: start, pause, single step, speed.
+
+    Simulated time waits for inference: a control step (``dt`` simulated seconds) is never
+    shorter than ``dt / speed`` of wall time, and is longer when inference is slower. The
+    achieved real-time factor (simulated / wall seconds) is :attr:`real_time_factor`.
+    """
+
+    def __init__(self, state: StudioState) -> None:
+        self.state = state
+        self.running = False
+        self.speed = 1.0
+        self.real_time_factor = 0.0
+        self.error: str | None = None
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._pending_steps = 0
+        self._thread = threading.Thread(target=self._run, name="studio-runner", daemon=True)
+        self._thread.start()
+
+    def start(self) -> None:
+        self.running = True
+        self._wake.set()
+
+    def pause(self) -> None:
+        self.running = False
+
+    def single_step(self) -> None:
+        """One control step while paused."""
+        self.running = False
+        self._pending_steps += 1
+        self._wake.set()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._wake.set()
+        self._thread.join(timeout=5)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            if not self.running and self._pending_steps == 0:
+                self._wake.wait(0.1)
+                self._wake.clear()
+                continue
+            if self._pending_steps:
+                self._pending_steps -= 1
+            if self.state.loop.done:
+                self.running = False
+                continue
+            t0 = time.perf_counter()
+            try:
+                self.state.step_once()
+            except Exception as exc:  # shown in the GUI, the thread keeps serving
+                import traceback
+
+                traceback.print_exc()
+                self.error = f"{type(exc).__name__}: {exc}"
+                self.running = False
+                continue
+            dt = self.state.loop.sides[0].env.dt
+            if self.speed > 0 and self.running:
+                rest = dt / self.speed - (time.perf_counter() - t0)
+                if rest > 0:
+                    self._stop.wait(rest)
+            wall = time.perf_counter() - t0
+            rtf = dt / max(wall, 1e-6)
+            self.real_time_factor = rtf if self.real_time_factor == 0 else 0.8 * self.real_time_factor + 0.2 * rtf

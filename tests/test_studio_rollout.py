@@ -1,0 +1,74 @@
+"""The studio's closed loop (studio.rollout.ClosedLoop): two sides in lockstep, one batched policy call."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import sim
+from policy import GuidanceParams, PolicyConfig
+from studio.rollout import ClosedLoop
+from studio.state import untrained_model
+
+TINY = PolicyConfig(task="pour", unet_preset="micro", n_points=64, encoder_dim=16)
+
+
+def _loop(guidance: list[GuidanceParams]) -> ClosedLoop:
+    envs = [sim.Env("pour", n_points=64, image_size=(64, 64)) for _ in guidance]
+    envs[0].reset(0)
+    model = untrained_model(TINY, envs[0].robot.state().vector)
+    loop = ClosedLoop(model, envs, guidance=guidance, seed=3)
+    loop.reset(0, obstacles=["box"])
+    return loop
+
+
+def test_guided_and_unguided_sides_run_headless_and_differ_by_guidance_alone() -> None:
+    strong = GuidanceParams(mode="clean", rho=0.2, q_star=0.5, steps=4, grad="cheap")
+    loop = _loop([strong, strong.replace(mode="none")])
+    figures = loop.run(3)
+    assert [f.step for f in figures] == [3, 3]
+    inf = loop.last_inference
+    assert inf is not None and loop.n_inferences == 1
+    assert inf.c_ob is not None and inf.c_ob.shape == (2, 3)
+    assert [g.mode for g in inf.guidance] == ["clean", "none"]
+    hist = inf.result.history
+    assert hist is not None and hist.a_k.shape[:2] == (4, 2)
+    # Shared noise: both members start from the same A_T; guidance then pulls them apart.
+    np.testing.assert_array_equal(hist.a_k[0, 0], hist.a_k[0, 1])
+    assert not np.allclose(inf.result.actions[0], inf.result.actions[1])
+    assert hist.guided[:, 0].all() and not hist.guided[:, 1].any()
+    a, b = (s.obs.robot.ee_position for s in loop.sides)
+    assert np.linalg.norm(a - b) > 1e-4, "the guided side must move differently"
+
+
+def test_at_rho_zero_both_sides_are_identical() -> None:
+    off = GuidanceParams(mode="clean", rho=0.0, q_star=0.5, steps=4)
+    loop = _loop([off, off.replace(mode="none")])
+    loop.run(9)  # crosses one re-planning (Tx = 8)
+    assert loop.n_inferences == 2
+    inf = loop.last_inference
+    # Same A_T, same z, same observations: the members agree up to the float32 rounding of
+    # the batched network on this CPU (rows of one batch may round differently, ~1e-7).
+    np.testing.assert_allclose(inf.result.actions[0], inf.result.actions[1], atol=1e-5)
+    a, b = loop.sides
+    np.testing.assert_allclose(a.obs.robot.joint_positions, b.obs.robot.joint_positions, atol=1e-5)
+    assert a.figures.to_dict() == b.figures.to_dict()
+
+
+def test_guidance_change_takes_effect_at_the_next_inference_and_is_recorded() -> None:
+    g = GuidanceParams(mode="clean", rho=0.01, steps=4)
+    loop = _loop([g, g.replace(mode="none")])
+    loop.step()
+    loop.set_guidance(0, g.replace(rho=0.05, q_star=0.2))
+    assert loop.last_inference.result.history.guidance[0]["rho"] == pytest.approx(0.01)
+    loop.run(8)
+    hist = loop.last_inference.result.history
+    assert loop.n_inferences == 2
+    assert hist.guidance[0]["rho"] == pytest.approx(0.05) and hist.guidance[0]["q_star"] == pytest.approx(0.2)
+
+
+def test_sides_must_agree() -> None:
+    envs = [sim.Env("pour", render=False)]
+    model = untrained_model(TINY, np.zeros(10, np.float32))
+    with pytest.raises(ValueError, match="one guidance per env"):
+        ClosedLoop(model, envs, guidance=[GuidanceParams(), GuidanceParams()])
