@@ -84,15 +84,28 @@ def _bench(args: argparse.Namespace) -> int:
     tasks = args.tasks.split(",") if args.tasks else task_names()
     for t in tasks:
         _check_task(t)
-    # Control rate on the default task with the expert's actions, with and without a frame.
-    rates = {}
-    for render in (False, True):
-        with Env("pour", render=render) as env:
-            run_episode(env, 0)  # warm caches (meshes, decompositions)
-            steps, t0 = 0, time.perf_counter()
-            for seed in range(args.rate_seeds):
-                steps += run_episode(env, seed).steps
-            rates["with_render" if render else "no_render"] = steps / (time.perf_counter() - t0)
+    # Control rate: time env.step alone (reset excluded), expert actions, per task.
+    rates = []
+    for name in tasks:
+        row = {"task": name}
+        for render in (False, True):
+            with Env(name, render=render) as env:
+                run_episode(env, 0)  # warm the mesh and decomposition caches
+                stepped, spent = 0, 0.0
+                for seed in range(args.rate_seeds):
+                    obs = env.reset(seed)
+                    expert = env.make_expert()
+                    while (action := expert.act(obs)) is not None:
+                        t0 = time.perf_counter()
+                        obs, info = env.step(action)
+                        spent += time.perf_counter() - t0
+                        stepped += 1
+                        if info.done:
+                            break
+            row["with_render" if render else "no_render"] = round(stepped / spent, 1)
+        rates.append(row)
+        if not args.json:
+            print(f"{name:<16} steps/s no render {row['no_render']:7.1f}   with 120x120 render {row['with_render']:6.1f}", flush=True)
     table = []
     for name in tasks:
         with Env(name, render=False) as env:
@@ -110,14 +123,15 @@ def _bench(args: argparse.Namespace) -> int:
         if not args.json:
             print(f"{name:<16} expert {row['expert_success']:6.0%}  random {row['random_success']:5.0%}  steps {row['mean_steps']:5.1f}  failed {row['failed_seeds']}", flush=True)
     doc = {
-        "control_steps_per_s": {k: round(v, 1) for k, v in rates.items()},
+        "control_steps_per_s": rates,
+        "median_steps_per_s": {k: float(np.median([r[k] for r in rates])) for k in ("no_render", "with_render")},
         "camera": "front 120x120 TinyRenderer",
         "expert": table,
     }
     if args.json:
         emit(args, doc)
     else:
-        print(f"control steps/s: {doc['control_steps_per_s']}")
+        print(f"median control steps/s: {doc['median_steps_per_s']}")
     return 0
 
 
