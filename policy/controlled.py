@@ -151,3 +151,31 @@ def evaluate(
         dists.append(problem.min_distance(result.actions))
     d = np.concatenate(dists)
     return {"clear_rate": float((d > problem.radius).mean()), "mean_min_dist": float(d.mean())}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Regenerate the shipped controlled-problem checkpoint.
+
+    ``python -m policy.controlled --out policy/data/controlled --steps 5000`` (about 4 min
+    on 2 CPU threads; seed 0, batch 64, lr 2e-3, float16 weights).
+    """
+    import argparse
+
+    from .checkpoint import save_checkpoint
+
+    parser = argparse.ArgumentParser(description=main.__doc__.splitlines()[0])
+    parser.add_argument("--out", required=True, help="checkpoint folder to write")
+    parser.add_argument("--steps", type=int, default=5000)
+    parser.add_argument("--batch-size", type=int, default=64)
+    parser.add_argument("--lr", type=float, default=2e-3)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    problem = ControlledProblem()
+    model = train_controlled(problem, problem.config(), steps=args.steps, batch_size=args.batch_size, lr=args.lr,
+                             seed=args.seed, progress=lambda s, l: print(f"step {s} loss {l:.4f}", flush=True))
+    save_checkpoint(model, args.out, fp16=True, extra={"training": vars(args)})
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
