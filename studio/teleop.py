@@ -53,7 +53,7 @@ from studio.teleop_messages import (
 )
 
 DEFAULT_TARGET_EPISODES = 40  # demonstrations per task in the paper
-DEFAULT_STORE = "demos/{task}.zarr"
+DEFAULT_STORE = "runs/demos/{task}.zarr"  # not demos/: that is the Python package
 
 StateListener = Callable[[dict[str, Any]], None]
 
