@@ -82,3 +82,23 @@ def test_space_toggles_the_gripper_and_enter_backspace_record(page):
     wait_for(lambda: not controller.state_message()["recording"], what="the discard")
     assert controller.state_message()["episodes"] == 0
     assert "discarded" in pg.locator("#last-record").inner_text()
+
+
+def test_page_streams_twists_at_30_hz_or_more(page):
+    pg, controller = page
+    counted = []
+    original = controller.handle_message
+
+    def counting(message, **kw):
+        counted.append(time.monotonic())
+        return original(message, **kw)
+
+    controller.handle_message = counting  # the route looks the method up per message
+    try:
+        time.sleep(1.5)
+    finally:
+        del controller.handle_message
+    window = [t for t in counted if t > counted[0] + 0.25] if counted else []
+    rate = (len(window) - 1) / (window[-1] - window[0]) if len(window) > 1 else 0.0
+    assert rate >= 30, f"the page sent {rate:.1f} messages per second"
+    assert "sending" in pg.locator("#rates").inner_text()
