@@ -79,6 +79,43 @@ def task_model(task: str, home_state: np.ndarray, *, config: PolicyConfig | None
 
 
 @dataclass
+class SideFrame:
+    """What the scene draws of one side, captured in the stepping thread (no pybullet calls later)."""
+
+    joints: np.ndarray  # (9,) 7 arm joints + 2 fingers
+    objects: dict[str, tuple[Any, str, np.ndarray, np.ndarray]]  # name -> (spec, role, position, wxyz)
+    clouds: dict[str, np.ndarray]  # object name -> (n, 3) real points (targets and obstacles)
+    ee: np.ndarray  # (3,)
+    trail: np.ndarray  # (T, 3) executed end-effector positions
+
+
+@dataclass
+class Frame:
+    """One snapshot of both sides; ``version`` changes when objects come or go."""
+
+    seq: int
+    wall: float
+    version: int
+    sides: list[SideFrame]
+    inference: Any  # studio.rollout.Inference | None
+    inference_seq: int
+    camera: Any  # sim.Camera of the observations
+
+
+def capture_side(side: Any) -> SideFrame:
+    """A :class:`SideFrame` of one loop side (call with the state's lock held)."""
+    env, obs = side.env, side.obs
+    objects = {}
+    for name, o in env.objects.items():
+        pos, quat = env.object_pose(name)
+        objects[name] = (o.spec, o.role, np.asarray(pos, np.float32),
+                         np.array([quat[3], quat[0], quat[1], quat[2]], np.float32))
+    clouds = {n: pts[: obs.object_counts.get(n, 0)] for n, pts in obs.object_points.items()}
+    return SideFrame(np.asarray(obs.robot.joint_positions, np.float32), objects, clouds,
+                     np.asarray(obs.robot.ee_position, np.float32), np.asarray(side.trail[-400:], np.float32))
+
+
+@dataclass
 class SideTrace:
     """Per side, over the rollout: clearance per control step (for the plot)."""
 
@@ -108,6 +145,9 @@ class StudioState:
         self.version = 0  # bumped on every change the scene must rebuild for (reset, task, edit)
         self.guidance_version = 0
         self.listeners: list[Callable[[str], None]] = []
+        self.frame: Frame | None = None
+        self._frame_seq = 0
+        self._inference_seq = 0
         self._build(task)
 
     # ----- construction -----
@@ -121,6 +161,14 @@ class StudioState:
         self.loop.reset(self.seed, obstacles=self.obstacles)
         self.traces = [SideTrace() for _ in SIDE_LABELS]
         self.version += 1
+        self._capture()
+
+    def _capture(self) -> None:
+        """Publish a new :class:`Frame` (call with the lock held)."""
+        self._frame_seq += 1
+        self.frame = Frame(self._frame_seq, time.perf_counter(), self.version,
+                           [capture_side(s) for s in self.loop.sides], self.loop.last_inference,
+                           self._inference_seq, self.loop.sides[0].env.camera)
 
     @property
     def task(self) -> str:
@@ -173,7 +221,17 @@ class StudioState:
             self._reapply_plan_roles()
             self.traces = [SideTrace() for _ in SIDE_LABELS]
             self.version += 1
+            self._capture()
         self.notify("reset")
+
+    def load_checkpoint(self, path: str | Path) -> None:
+        """Run the checkpoint at ``path`` on both sides from now on (no restart), and reset."""
+        model = load_model(path)
+        with self.lock:
+            guidance = [s.guidance for s in self.loop.sides]
+            self.loop = ClosedLoop(model, self.loop.envs, guidance=guidance, seed=self.seed)
+            self.source = PolicySource(f"checkpoint {Path(path)}", Path(path), False)
+        self.reset()
 
     def set_task(self, task: str) -> None:
         """Switch both sides (and the policy) to ``task``."""
@@ -195,6 +253,37 @@ class StudioState:
                 env.add_obstacle(ObstacleRequest.parse(spec, (float(pos[0]), float(pos[1]))))
             self.loop.refresh_observations()
             self.version += 1
+            self._capture()
+        self.notify("reset")
+        return name
+
+    def add_distractor(self) -> str:
+        """Add one random distractor (clutter) to both sides at the same place; returns its name."""
+        import pybullet
+
+        from sim import objects as lib
+        from sim.env import DISTRACTOR_CATEGORIES
+
+        with self.lock:
+            envs = self.loop.envs
+            rng = envs[0].rng
+            cat = DISTRACTOR_CATEGORIES[int(rng.integers(len(DISTRACTOR_CATEGORIES)))]
+            name = envs[0].unique_name(cat)
+            spec = lib.ObjectSpec(name=name, category=cat, color=("yellow", "purple", "pink", "white")[int(rng.integers(4))])
+            envs[0].add_object(spec, (0.0, 0.0, -3.0), role="distractor")
+            xy = envs[0].free_xy(envs[0].footprint_radius(name))
+            if xy is None:
+                envs[0].remove_object(name)
+                raise ValueError("the table is full: no free place for another distractor")
+            envs[0].move_object(name, (xy[0], xy[1], 0.0))
+            lo = pybullet.getAABB(envs[0].objects[name].body, physicsClientId=envs[0].cid)[0]
+            z = float(envs[0].object_position(name)[2] - lo[2] + 0.001)  # lowest point 1 mm above the table
+            envs[0].move_object(name, (xy[0], xy[1], z))
+            for env in envs[1:]:
+                env.add_object(spec, (xy[0], xy[1], z), role="distractor")
+            self.loop.refresh_observations()
+            self.version += 1
+            self._capture()
         self.notify("reset")
         return name
 
@@ -204,6 +293,7 @@ class StudioState:
             for env in self.loop.envs:
                 env.move_object(name, np.asarray(position, float))
             self.loop.refresh_observations()
+            self._capture()
         self.notify("moved")
 
     def set_camera(self, view: str) -> None:
@@ -215,6 +305,7 @@ class StudioState:
                 env.camera = make_camera(view, width=env.image_size[0], height=env.image_size[1])
             self.loop.refresh_observations()
             self.version += 1
+            self._capture()
         self.notify("reset")
 
     # ----- instruction -----
@@ -236,6 +327,7 @@ class StudioState:
             self._reapply_plan_roles()
             self.loop.refresh_observations()
             self.version += 1
+            self._capture()
         self.notify("plan")
         return self.plan
 
@@ -257,6 +349,9 @@ class StudioState:
                 c = side.figures.clearance
                 trace.steps.append(side.figures.step)
                 trace.clearance.append(c if math.isfinite(c) else float("nan"))
+            if inferred:
+                self._inference_seq += 1
+            self._capture()
         self.notify("inference" if inferred else "step")
         return infos
 

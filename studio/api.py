@@ -1,0 +1,274 @@
+"""The studio's HTTP API (FastAPI): routes, pydantic models, the control token.
+
+Routes (DESIGN.md's contract): ``GET /api/health``, ``GET /api/tasks``, ``GET /api/policies``,
+``GET|PUT /api/guidance``, ``POST /api/instruction``, ``POST /api/rollouts``,
+``GET /api/rollouts/state``, ``GET /api/demos``; OpenAPI at ``/docs``. Static files: the
+device page of ``web_assets/`` at ``/device/`` and viser's client bundle at ``/viser/``
+(``/`` redirects to it with ``?websocket=`` pointing at the viser server), so one origin
+holds the 3-D view and our own device JavaScript.
+
+Control: any number of viewers, one controller. State-changing requests need the token
+(``Authorization: Bearer <token>``, or ``?token=`` on a WebSocket); without it -> 403.
+Bad bodies (NaN, infinity, out-of-range rho or Q*, unknown mode) -> 422 with a message,
+and the running rollout is not touched.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import re
+import secrets
+import typing
+from pathlib import Path
+from typing import Any, Literal, Optional
+
+from fastapi import Depends, FastAPI, HTTPException, Request
+from fastapi.responses import FileResponse, JSONResponse, RedirectResponse
+from fastapi.exceptions import RequestValidationError
+from pydantic import BaseModel, ConfigDict, Field, create_model, model_validator
+
+from policy import GUIDANCE_MODES, GuidanceParams
+from studio.language import MAX_CHARS
+
+WEB_ASSETS = Path(__file__).resolve().parent.parent / "web_assets"
+TOKEN_ENV = "LAN_O3DP_TOKEN"
+
+
+# ----- models -----
+def _guidance_field_type(name: str, hint: Any) -> Any:
+    if name == "mode":
+        return Literal[GUIDANCE_MODES]  # type: ignore[valid-type]
+    if name == "grad":
+        return Literal["exact", "cheap"]
+    if name == "scheduler":
+        return Literal["ddpm", "ddim"]
+    return hint
+
+
+def _validate_through_schema(self: BaseModel) -> BaseModel:
+    GuidanceParams.from_dict(self.model_dump())  # the one schema's own checks (ranges, types)
+    return self
+
+
+def _guidance_model() -> type[BaseModel]:
+    """A pydantic model derived field by field from :class:`policy.GuidanceParams`."""
+    hints = typing.get_type_hints(GuidanceParams)
+    fields: dict[str, Any] = {}
+    for f in dataclasses.fields(GuidanceParams):
+        extra: dict[str, Any] = {}
+        if f.name in ("rho", "q_star"):
+            extra = {"ge": 0.0, "le": 1.0 if f.name == "q_star" else 10.0}
+        elif f.name == "steps":
+            extra = {"ge": 1, "le": 100}
+        fields[f.name] = (_guidance_field_type(f.name, hints[f.name]), Field(f.default, **extra))
+    return create_model(
+        "Guidance",
+        __config__=ConfigDict(extra="forbid", allow_inf_nan=False),
+        __validators__={"schema_checks": model_validator(mode="after")(_validate_through_schema)},
+        **fields,
+    )
+
+
+Guidance = _guidance_model()
+Guidance.__doc__ = "Guidance parameters (DESIGN.md's schema, derived from policy.GuidanceParams)."
+
+
+class Instruction(BaseModel):
+    """An instruction to parse and run."""
+
+    model_config = ConfigDict(extra="forbid")
+    text: str = Field(min_length=1, max_length=MAX_CHARS)
+
+
+class RolloutCommand(BaseModel):
+    """Start, stop (pause), single-step or reset the side-by-side rollout."""
+
+    model_config = ConfigDict(extra="forbid")
+    action: Literal["start", "stop", "pause", "step", "reset"]
+    seed: Optional[int] = Field(None, ge=0, le=2**31 - 1)
+
+
+# ----- token -----
+def make_token() -> str:
+    """The control token: ``LAN_O3DP_TOKEN`` when set, otherwise a fresh random one."""
+    import os
+
+    return os.environ.get(TOKEN_ENV) or secrets.token_urlsafe(18)
+
+
+def token_matches(given: str | None, token: str) -> bool:
+    """Constant-time comparison of a presented token with the studio's."""
+    return bool(given) and secrets.compare_digest(str(given).encode(), token.encode())
+
+
+def make_check_token(token: str):
+    """``check_token(request_or_websocket_or_str) -> bool``: Bearer header, ``?token=``, or the token itself."""
+
+    def check_token(conn: Any) -> bool:
+        if conn is None or isinstance(conn, str):
+            return token_matches(conn, token)
+        header = conn.headers.get("authorization", "")
+        if header.lower().startswith("bearer ") and token_matches(header[7:].strip(), token):
+            return True
+        return token_matches(conn.query_params.get("token"), token)
+
+    return check_token
+
+
+class RedactTokens(logging.Filter):
+    """Removes ``token=...`` from log records (uvicorn's access log prints query strings)."""
+
+    PATTERN = re.compile(r"(token=)[^&\s\"']+")
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if isinstance(record.args, tuple):
+            record.args = tuple(self.PATTERN.sub(r"\1REDACTED", a) if isinstance(a, str) else a for a in record.args)
+        if isinstance(record.msg, str):
+            record.msg = self.PATTERN.sub(r"\1REDACTED", record.msg)
+        return True
+
+
+def install_log_redaction() -> None:
+    """Attach :class:`RedactTokens` to uvicorn's loggers and their handlers."""
+    for name in ("uvicorn.access", "uvicorn.error", "uvicorn"):
+        logger = logging.getLogger(name)
+        if not any(isinstance(f, RedactTokens) for f in logger.filters):
+            logger.addFilter(RedactTokens())
+        for handler in logger.handlers:
+            if not any(isinstance(f, RedactTokens) for f in handler.filters):
+                handler.addFilter(RedactTokens())
+
+
+# ----- the app -----
+def _finite(x: Any) -> Any:
+    return x if not isinstance(x, float) or math.isfinite(x) else None
+
+
+def create_api(studio: Any) -> FastAPI:
+    """The FastAPI app over a running :class:`studio.app.Studio` (state, runner, token)."""
+    app = FastAPI(title="Lan-o3dp Studio", version="0.1.0",
+                  description="Language-guided object-centric diffusion policy: live guided vs unguided rollouts.")
+    state = studio.state
+    check_token = studio.check_token
+
+    def control(request: Request) -> None:
+        if not check_token(request):
+            raise HTTPException(403, "this call changes the studio: send the control token printed at start-up "
+                                     "as 'Authorization: Bearer <token>'")
+
+    @app.exception_handler(RequestValidationError)
+    async def _invalid(request: Request, exc: RequestValidationError) -> JSONResponse:
+        errors = [{"loc": list(e.get("loc", ())), "msg": e.get("msg", "")} for e in exc.errors()]
+        detail = "; ".join(f"{'.'.join(str(x) for x in e['loc'][1:]) or 'body'}: {e['msg']}" for e in errors)
+        return JSONResponse(status_code=422, content={"detail": f"invalid request: {detail}", "errors": errors})
+
+    @app.get("/api/health")
+    def health() -> dict[str, Any]:
+        return {"status": "ok", "task": state.task, "policy": state.source.label, "untrained": state.source.untrained,
+                "viser_port": studio.viser_port, "running": studio.runner.running, "error": studio.runner.error}
+
+    @app.get("/api/tasks")
+    def tasks() -> dict[str, Any]:
+        from sim import task_names
+
+        return {"tasks": list(task_names()), "current": state.task}
+
+    @app.get("/api/policies")
+    def policies() -> dict[str, Any]:
+        from studio.skills import SKILLS
+
+        return {"skills": [{"name": s.name, "task": s.task, "targets": list(s.targets), "description": s.description,
+                            "checkpoint": None if s.checkpoint is None else str(s.checkpoint)} for s in SKILLS.values()],
+                "running": state.source.label}
+
+    @app.get("/api/guidance", response_model=Guidance)
+    def get_guidance() -> dict[str, Any]:
+        return state.guidance.to_dict()
+
+    @app.put("/api/guidance", response_model=Guidance, dependencies=[Depends(control)])
+    def put_guidance(body: Guidance) -> dict[str, Any]:  # type: ignore[valid-type]
+        """Replace the guided side's guidance; fields left out keep their current values."""
+        merged = {**state.guidance.to_dict(), **body.model_dump(exclude_unset=True)}
+        try:
+            params = GuidanceParams.from_dict(merged)
+        except ValueError as exc:
+            raise HTTPException(422, str(exc)) from None
+        state.set_guidance(params)
+        return params.to_dict()
+
+    @app.post("/api/instruction", dependencies=[Depends(control)])
+    def instruction(body: Instruction) -> dict[str, Any]:
+        from studio.language import ParseError
+
+        try:
+            plan = state.apply_plan(body.text)
+        except ParseError as exc:
+            raise HTTPException(422, str(exc)) from None
+        return {**plan, "task": state.task, "instruction": body.text}
+
+    @app.post("/api/rollouts", dependencies=[Depends(control)])
+    def rollouts(body: RolloutCommand) -> dict[str, Any]:
+        runner = studio.runner
+        if body.action == "start":
+            runner.start()
+        elif body.action in ("stop", "pause"):
+            runner.pause()
+        elif body.action == "step":
+            runner.single_step()
+        elif body.action == "reset":
+            runner.pause()
+            state.reset(body.seed)
+        return {"action": body.action, "running": runner.running, **state.snapshot()}
+
+    @app.get("/api/rollouts/state")
+    def rollout_state() -> dict[str, Any]:
+        snap = state.snapshot()
+        snap["running"] = studio.runner.running
+        snap["real_time_factor"] = round(studio.runner.real_time_factor, 3)
+        return snap
+
+    @app.get("/api/demos")
+    def demos() -> dict[str, Any]:
+        return {"stores": list_demo_stores(studio.demos_root)}
+
+    _static_routes(app, studio)
+    return app
+
+
+def list_demo_stores(root: Path) -> list[dict[str, Any]]:
+    """Every ``*.zarr`` demonstration store under ``root`` with its episodes (or the error reading it)."""
+    from demos.store import DemoStore, StoreError
+
+    out: list[dict[str, Any]] = []
+    if not root.is_dir():
+        return out
+    for path in sorted(root.rglob("*.zarr")):
+        try:
+            with DemoStore.open(path, "r") as store:
+                out.append({"path": str(path), **store.info()})
+        except (StoreError, OSError, ValueError) as exc:
+            out.append({"path": str(path), "error": str(exc)})
+    return out
+
+
+def _static_routes(app: FastAPI, studio: Any) -> None:
+    from fastapi.staticfiles import StaticFiles
+
+    import viser
+
+    bundle = Path(viser.__file__).parent / "client" / "build"
+
+    @app.get("/", include_in_schema=False)
+    def root(request: Request) -> RedirectResponse:
+        host = request.url.hostname or "127.0.0.1"
+        return RedirectResponse(f"/viser/?websocket=ws://{host}:{studio.viser_port}")
+
+    @app.get("/viser/", include_in_schema=False)
+    def viser_client() -> FileResponse:
+        return FileResponse(bundle / "index.html")
+
+    app.mount("/viser", StaticFiles(directory=bundle), name="viser")
+    if WEB_ASSETS.is_dir():
+        app.mount("/device", StaticFiles(directory=WEB_ASSETS, html=True), name="device")

@@ -1,0 +1,195 @@
+"""The studio process: simulators, a viser server (its own thread), and the FastAPI app (uvicorn).
+
+:class:`Studio` composes the parts: :class:`studio.state.StudioState` (two simulations and
+the policy), :class:`studio.state.Runner` (the thread stepping them), :class:`studio.scene.Scene`
+(what the 3-D view shows), :class:`studio.panels.Panels` (per-client GUI; controls only
+for clients that entered the token) and :func:`studio.api.create_api`. When the teleop
+modules exist (``studio.teleop``, ``studio.teleop_ws``, ``studio.teleop_panel``) they are
+included: one :class:`TeleopController` for the current task, its WebSocket route, its
+panel for token holders, and its simulation shown when the mode is "Collect".
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import socket
+import sys
+import threading
+from pathlib import Path
+from typing import Any, Callable
+
+from studio.api import create_api, install_log_redaction, make_check_token, make_token
+
+DEMOS_ROOT = Path("runs/demos")
+LOCALHOSTS = ("127.0.0.1", "localhost", "::1")
+
+
+def default_env_factory(*, n_points: int = 256, image_size: tuple[int, int] | None = None) -> Callable[[str], Any]:
+    """``task -> sim.Env`` with the studio's observation settings."""
+    import sim
+
+    return lambda task: sim.Env(task, n_points=n_points, image_size=image_size)
+
+
+def _has(module: str) -> bool:
+    try:
+        return importlib.util.find_spec(module) is not None
+    except ModuleNotFoundError:
+        return False
+
+
+class Studio:
+    """One studio process.
+
+    Args:
+        task: the task both sides run at start.
+        host: bind address of the viser and HTTP servers (default loopback only).
+        port: viser's port (viser moves to the next free one when busy: see :attr:`viser_port`).
+        api_port: the HTTP API's port.
+        token: the control token (default ``LAN_O3DP_TOKEN`` or a generated one).
+        env_factory: ``task -> sim.Env`` (tests pass small images).
+        policy_config: config of the untrained fallback policy (tests pass a tiny one).
+        teleop: include the teleop modules when present.
+        scene_hz: scene update rate (viser sends in 60 Hz windows; keep 20..60).
+    """
+
+    def __init__(
+        self,
+        task: str = "pour",
+        *,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        api_port: int = 8000,
+        token: str | None = None,
+        env_factory: Callable[[str], Any] | None = None,
+        policy_config: Any = None,
+        teleop: bool = True,
+        scene_hz: float = 30.0,
+        demos_root: Path = DEMOS_ROOT,
+    ) -> None:
+        import viser
+
+        from studio.panels import Panels
+        from studio.scene import Scene
+        from studio.state import Runner, StudioState
+
+        self.host, self.api_port = host, api_port
+        self.token = token or make_token()
+        self.check_token = make_check_token(self.token)
+        self.demos_root = Path(demos_root)
+        self.state = StudioState(task, env_factory=env_factory or default_env_factory(), policy_config=policy_config)
+        self.runner = Runner(self.state)
+        self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        self.viser_port = int(self.server.get_port())
+        self.teleop = self._make_teleop(task) if teleop else None
+        self.scene = Scene(self.server, self.state, self.runner, hz=scene_hz, teleop=self.teleop)
+        self.panels = Panels(self.server, self)
+        self.api = create_api(self)
+        if self.teleop is not None:
+            from studio.teleop_ws import add_teleop_routes
+
+            add_teleop_routes(self.api, self.teleop, self.check_token)
+        self._http: Any = None
+        self._http_thread: threading.Thread | None = None
+
+    def _make_teleop(self, task: str) -> Any:
+        if not (_has("studio.teleop") and _has("studio.teleop_ws")):
+            return None
+        try:
+            from studio.teleop import TeleopController
+
+            return TeleopController(task).start()
+        except Exception as exc:  # teleop is optional: the studio runs without it
+            print(f"teleop unavailable: {type(exc).__name__}: {exc}", file=sys.stderr)
+            return None
+
+    # ----- URLs -----
+    @property
+    def viewer_url(self) -> str:
+        """The page with the 3-D view and the panels (served by FastAPI, pointed at viser)."""
+        host = "127.0.0.1" if self.host in ("0.0.0.0", "::") else self.host
+        return f"http://{host}:{self.api_port}/viser/?websocket=ws://{host}:{self.viser_port}"
+
+    @property
+    def api_url(self) -> str:
+        host = "127.0.0.1" if self.host in ("0.0.0.0", "::") else self.host
+        return f"http://{host}:{self.api_port}"
+
+    def banner(self) -> str:
+        """What ``lan-o3dp studio`` prints at start."""
+        lines = [
+            "Lan-o3dp Studio",
+            f"  3-D view + panels : {self.viewer_url}",
+            f"  viser (direct)    : http://{self.host}:{self.viser_port}",
+            f"  HTTP API          : {self.api_url}/docs",
+            f"  control token     : {self.token}",
+            f"  policy            : {self.state.source.label}",
+        ]
+        if self.teleop is not None:
+            lines.append(f"  teleop device page: {self.api_url}/device/")
+        if self.host not in LOCALHOSTS:
+            lines.append(
+                f"WARNING: bound to {self.host}: the control token crosses the network in clear text (plain HTTP), "
+                "and WebHID (SpaceMouse) needs a secure context: use http://localhost or HTTPS.")
+        return "\n".join(lines)
+
+    # ----- serving -----
+    def _uvicorn(self) -> Any:
+        import uvicorn
+
+        config = uvicorn.Config(self.api, host=self.host, port=self.api_port, log_level="info")
+        server = uvicorn.Server(config)
+        return server
+
+    def serve_forever(self) -> None:
+        """Run the HTTP API in this thread until interrupted (viser runs in its own thread)."""
+        server = self._uvicorn()
+        config = server.config
+        if not config.loaded:
+            config.load()
+        install_log_redaction()
+        self._http = server
+        try:
+            server.run()
+        finally:
+            self.close()
+
+    def start_background(self) -> "Studio":
+        """Run the HTTP API in a daemon thread (tests, benchmark); returns once it accepts connections."""
+        import time
+
+        server = self._uvicorn()
+        server.config.load()
+        install_log_redaction()
+        self._http = server
+        self._http_thread = threading.Thread(target=server.run, name="studio-http", daemon=True)
+        self._http_thread.start()
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline:
+            with socket.socket() as s:
+                if s.connect_ex(("127.0.0.1", self.api_port)) == 0:
+                    return self
+            time.sleep(0.05)
+        raise RuntimeError(f"the HTTP API did not start on port {self.api_port}")
+
+    def close(self) -> None:
+        """Stop the runner, the scene thread, teleop, the HTTP server and viser."""
+        self.runner.close()
+        self.scene.close()
+        if self.teleop is not None:
+            try:
+                self.teleop.close()
+            except Exception:
+                pass
+        if self._http is not None:
+            self._http.should_exit = True
+            if self._http_thread is not None:
+                self._http_thread.join(timeout=5)
+        self.server.stop()
+
+
+def free_port() -> int:
+    """A TCP port free on loopback right now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])

@@ -1,0 +1,460 @@
+"""Per-client GUI panels (viser): what every viewer sees, and the controls only token holders get.
+
+viser has no authentication and applies a client's GUI update to any control of the GUI
+it was created in, disabled or not. So every viewer gets read-only panels (status, the
+two sides' figures, plots) and a token box; state-changing controls are created in
+``client.gui`` only after that client entered the control token, and every callback checks
+again that the event's client is that authorised client.
+
+Controls: rollout (task, seed, start / pause / step / reset, speed), instruction (parse ->
+plan -> run), guidance (every field of the schema, effective at the next inference), scene
+(obstacles by category or mesh file with a gizmo, camera view, clouds, A_0|k, denoising
+scrubber), training from the collected demonstrations, and recording to ``.viser``/HTML.
+"""
+
+from __future__ import annotations
+
+import base64
+import math
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from policy import GUIDANCE_MODES, GuidanceParams
+from studio.state import SIDE_LABELS, SPEEDS
+
+RECORDINGS = Path("runs/recordings")
+TRAIN_RUNS = Path("runs/studio_train")
+OBSTACLE_CATEGORIES = ("box", "kettle", "mug", "bottle", "can", "cup", "block", "laptop")
+
+
+class _ClientPanel:
+    """The panels of one connected client."""
+
+    def __init__(self, owner: "Panels", client: Any) -> None:
+        self.owner, self.client = owner, client
+        self.authorised = False
+        self.controls: dict[str, Any] = {}
+        gui = client.gui
+        gui.configure_theme(control_width="large", show_logo=False, dark_mode=False, show_share_button=False)
+        self.header = gui.add_markdown(owner.header_text())
+        self.status = gui.add_markdown("starting...")
+        with gui.add_folder("Plots", expand_by_default=True):
+            self.cost_plot = self._plot("cost D over denoising steps (last inference)", "denoising step")
+            self.clear_plot = self._plot("clearance over time (m)", "control step")
+        with gui.add_folder("Control", expand_by_default=True) as folder:
+            self.control_folder = folder
+            self.token_box = gui.add_text("Control token", "", hint="the token printed at start-up; viewers without it can only watch")
+            self.unlock = gui.add_button("Unlock controls")
+        self.unlock.on_click(self._on_unlock)
+
+    def _plot(self, title: str, xlabel: str) -> Any:
+        import viser.uplot as uplot
+
+        x = np.zeros(1)
+        return self.client.gui.add_uplot(
+            (x, x.copy(), x.copy()),
+            (uplot.Series(label=xlabel), uplot.Series(label=SIDE_LABELS[0], stroke="#1e78ff", width=2),
+             uplot.Series(label=SIDE_LABELS[1], stroke="#ff8c00", width=2)),
+            title=title, aspect=2.0)
+
+    # ----- authorisation -----
+    def _on_unlock(self, event: Any) -> None:
+        if event.client is None or event.client.client_id != self.client.client_id:
+            return
+        if self.authorised:
+            return
+        if not self.owner.studio.check_token(self.token_box.value.strip()):
+            self.client.add_notification("Wrong token", "Controls stay locked; the token is printed where the studio was started.",
+                                         color="red", auto_close_seconds=4.0)
+            return
+        self.authorised = True
+        self.token_box.remove()
+        self.unlock.remove()
+        self.build_controls()
+        self.client.add_notification("Controls unlocked", "You now control this studio.", color="green",
+                                     auto_close_seconds=3.0)
+
+    def guard(self, fn: Callable[[Any], None]) -> Callable[[Any], None]:
+        """Wrap a callback: run only for this client, once authorised; errors become notifications."""
+
+        def wrapped(event: Any) -> None:
+            client = getattr(event, "client", None)
+            if client is None or client.client_id != self.client.client_id or not self.authorised:
+                return
+            try:
+                fn(event)
+            except Exception as exc:  # a notification, never a traceback
+                self.client.add_notification("Not done", f"{exc}", color="red", auto_close_seconds=6.0)
+
+        return wrapped
+
+    # ----- the controls -----
+    def build_controls(self) -> None:
+        """Create the state-changing controls in this client's GUI (token holders only)."""
+        gui, studio = self.client.gui, self.owner.studio
+        state, runner, c = studio.state, studio.runner, self.controls
+        with self.control_folder:
+            import sim
+
+            c["task"] = gui.add_dropdown("Task", list(sim.task_names()), initial_value=state.task)
+            c["seed"] = gui.add_number("Seed", state.seed, min=0, max=2**31 - 1, step=1)
+            c["run"] = gui.add_button_group("Rollout", ("Start", "Pause", "Step", "Reset"))
+            c["speed"] = gui.add_dropdown("Speed", list(SPEEDS), initial_value="real time")
+            c["mode"] = gui.add_dropdown("Mode", ("Deploy", "Collect"), initial_value=state.mode,
+                                         hint="Collect: teleoperate and record demonstrations")
+        c["task"].on_update(self.guard(lambda e: state.set_task(c["task"].value)))
+        c["run"].on_click(self.guard(self._on_run))
+        c["speed"].on_update(self.guard(lambda e: setattr(runner, "speed", SPEEDS[c["speed"].value])))
+        c["mode"].on_update(self.guard(self._on_mode))
+
+        with gui.add_folder("Instruction", expand_by_default=True):
+            c["text"] = gui.add_text("Instruction", state.instruction or "pour the bowl into the pan, keep away from the box")
+            c["go"] = gui.add_button("Parse and run")
+            c["plan"] = gui.add_markdown(self.owner.plan_text())
+        c["go"].on_click(self.guard(self._on_instruction))
+
+        self._guidance_controls()
+        self._scene_controls()
+        self._train_and_record()
+        teleop = studio.teleop
+        if teleop is not None:
+            try:
+                from studio.teleop_panel import add_teleop_panel
+
+                with gui.add_folder("Teleop", expand_by_default=False):
+                    add_teleop_panel(gui, teleop)
+            except ImportError:
+                pass
+
+    def _guidance_controls(self) -> None:
+        gui, c = self.client.gui, self.controls
+        g = self.owner.studio.state.guidance
+        with gui.add_folder("Guidance (next inference)", expand_by_default=True):
+            c["g_mode"] = gui.add_dropdown("mode", GUIDANCE_MODES, initial_value=g.mode)
+            c["g_rho"] = gui.add_slider("rho (m)", 0.0, 0.2, 0.001, float(g.rho))
+            c["g_q_star"] = gui.add_slider("Q* (m)", 0.0, 0.3, 0.005, float(g.q_star))
+            c["g_steps"] = gui.add_slider("steps", 1, 100, 1, int(g.steps))
+            c["g_scheduler"] = gui.add_dropdown("scheduler", ("ddim", "ddpm"), initial_value=g.scheduler)
+            c["g_grad"] = gui.add_dropdown("gradient", ("exact", "cheap"), initial_value=g.grad)
+            c["g_xy_only"] = gui.add_checkbox("xy only", g.xy_only)
+            c["g_clip"] = gui.add_number("clip (0 = none)", float(g.clip or 0.0), min=0.0, step=0.01)
+            c["g_window"] = gui.add_number("window (0 = all)", int(g.window or 0), min=0, step=1)
+            c["g_last_step"] = gui.add_checkbox("guide last step", g.last_step)
+            c["g_compare"] = gui.add_dropdown("right side", ("unguided", "noisy", "clean"), initial_value="unguided",
+                                              hint="what the comparison side runs (same rho and Q*)")
+        for key in [k for k in c if k.startswith("g_")]:
+            c[key].on_update(self.guard(self._on_guidance))
+
+    def guidance_from_controls(self) -> GuidanceParams:
+        """The GuidanceParams the guidance controls show (validated by the schema)."""
+        c = self.controls
+        return GuidanceParams(
+            mode=c["g_mode"].value, rho=float(c["g_rho"].value), q_star=float(c["g_q_star"].value),
+            steps=int(c["g_steps"].value), scheduler=c["g_scheduler"].value, grad=c["g_grad"].value,
+            xy_only=bool(c["g_xy_only"].value), clip=float(c["g_clip"].value) or None,
+            window=int(c["g_window"].value) or None, last_step=bool(c["g_last_step"].value))
+
+    def _on_guidance(self, event: Any) -> None:
+        state = self.owner.studio.state
+        params = self.guidance_from_controls()
+        if params.scheduler == "ddim" and params.steps > 100:
+            raise ValueError("DDIM takes at most 100 steps")
+        state.set_guidance(params)
+        compare = self.controls["g_compare"].value
+        state.set_compare_guidance(params.replace(mode="none" if compare == "unguided" else compare))
+
+    def _scene_controls(self) -> None:
+        gui, c, studio = self.client.gui, self.controls, self.owner.studio
+        scene = studio.scene
+        from sim import VIEWS
+
+        with gui.add_folder("Scene", expand_by_default=False):
+            c["ob_cat"] = gui.add_dropdown("obstacle", OBSTACLE_CATEGORIES, initial_value="box")
+            c["ob_add"] = gui.add_button("Add obstacle (auto place)")
+            c["ob_mesh"] = gui.add_text("mesh file (.obj/.stl)", "")
+            c["ob_mesh_add"] = gui.add_button("Add mesh obstacle")
+            c["distractor"] = gui.add_button("Add distractor")
+            c["gizmo"] = gui.add_checkbox("drag obstacles (gizmo)", False)
+            c["view"] = gui.add_dropdown("camera view", tuple(VIEWS), initial_value=studio.state.loop.envs[0].camera.name)
+            c["clouds"] = gui.add_checkbox("show clouds", scene.show_clouds)
+            c["clean"] = gui.add_checkbox("show A_0|k (clean estimate)", scene.show_clean)
+            c["scrub_on"] = gui.add_checkbox("hold denoising step", False)
+            c["scrub"] = gui.add_slider("denoising step", 0, 100, 1, 0)
+        c["ob_add"].on_click(self.guard(lambda e: self._added(studio.state.add_obstacle(c["ob_cat"].value))))
+        c["ob_mesh_add"].on_click(self.guard(lambda e: self._added(studio.state.add_obstacle(c["ob_mesh"].value.strip()))))
+        c["distractor"].on_click(self.guard(lambda e: self._added(studio.state.add_distractor())))
+        c["gizmo"].on_update(self.guard(lambda e: self.owner.set_gizmos(self, bool(c["gizmo"].value))))
+        c["view"].on_update(self.guard(lambda e: studio.state.set_camera(c["view"].value)))
+        c["clouds"].on_update(self.guard(lambda e: self._scene_flag("show_clouds", c["clouds"].value)))
+        c["clean"].on_update(self.guard(lambda e: self._scene_flag("show_clean", c["clean"].value)))
+
+        def scrub(event: Any) -> None:
+            scene.scrub = int(c["scrub"].value) if c["scrub_on"].value else None
+
+        c["scrub_on"].on_update(self.guard(scrub))
+        c["scrub"].on_update(self.guard(scrub))
+
+    def _scene_flag(self, name: str, value: bool) -> None:
+        scene = self.owner.studio.scene
+        setattr(scene, name, bool(value))
+        scene.force_redraw()
+
+    def _added(self, name: str) -> None:
+        self.client.add_notification("Added", f"{name} is in both scenes", auto_close_seconds=3.0)
+        if self.controls["gizmo"].value:
+            self.owner.set_gizmos(self, True)
+
+    def _on_run(self, event: Any) -> None:
+        studio = self.owner.studio
+        action = self.controls["run"].value
+        if action == "Start":
+            studio.runner.start()
+        elif action == "Pause":
+            studio.runner.pause()
+        elif action == "Step":
+            studio.runner.single_step()
+        elif action == "Reset":
+            studio.runner.pause()
+            studio.state.reset(int(self.controls["seed"].value))
+
+    def _on_mode(self, event: Any) -> None:
+        studio = self.owner.studio
+        mode = self.controls["mode"].value
+        if mode == "Collect" and studio.teleop is None:
+            self.controls["mode"].value = "Deploy"
+            raise RuntimeError("teleop is not available in this studio (studio.teleop missing)")
+        studio.state.mode = mode
+        if mode == "Collect":
+            studio.runner.pause()
+        studio.scene.set_mode(mode)
+
+    def _on_instruction(self, event: Any) -> None:
+        from studio.language import ParseError
+
+        studio = self.owner.studio
+        text = self.controls["text"].value.strip()
+        try:
+            studio.state.apply_plan(text)
+        except ParseError as exc:
+            self.client.add_notification("Instruction not understood", str(exc), color="yellow",
+                                         auto_close_seconds=8.0)
+            return
+        studio.runner.pause()
+        studio.state.reset()
+        studio.runner.start()
+
+    def _train_and_record(self) -> None:
+        gui, c = self.client.gui, self.controls
+        with gui.add_folder("Train and record", expand_by_default=False):
+            c["epochs"] = gui.add_number("epochs", 50, min=1, max=5000, step=1)
+            c["train"] = gui.add_button("Train on collected demos")
+            c["train_status"] = gui.add_markdown(self.owner.train_text())
+            c["record"] = gui.add_button("Start recording")
+            c["record_status"] = gui.add_markdown("")
+        c["train"].on_click(self.guard(lambda e: self.owner.start_training(int(c["epochs"].value))))
+        c["record"].on_click(self.guard(self._on_record))
+
+    def _on_record(self, event: Any) -> None:
+        scene = self.owner.studio.scene
+        if scene.recorder is None:
+            scene.start_recording()
+            self.controls["record"].label = "Stop and save recording"
+            self.controls["record_status"].content = "recording..."
+        else:
+            paths = scene.stop_recording(RECORDINGS)
+            self.controls["record"].label = "Start recording"
+            self.controls["record_status"].content = "saved " + ", ".join(f"`{p}`" for p in paths)
+
+    # ----- periodic refresh -----
+    def refresh(self, status: str, plan: str, cost: tuple, clearance: tuple, train: str) -> None:
+        self.status.content = status
+        self.cost_plot.data = cost
+        self.clear_plot.data = clearance
+        if self.authorised:
+            self.controls["plan"].content = plan
+            self.controls["train_status"].content = train
+
+
+class Panels:
+    """The GUI of every client; see the module docstring for who gets which controls."""
+
+    def __init__(self, server: Any, studio: Any, *, refresh_hz: float = 2.0) -> None:
+        self.server, self.studio = server, studio
+        self.clients: dict[int, _ClientPanel] = {}
+        self._gizmos: dict[str, Any] = {}
+        self._train: dict[str, Any] = {}
+        self._lock = threading.Lock()
+        server.on_client_connect(self._connect)
+        server.on_client_disconnect(self._disconnect)
+        self._period = 1.0 / refresh_hz
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="studio-panels", daemon=True)
+        self._thread.start()
+
+    def _connect(self, client: Any) -> None:
+        panel = _ClientPanel(self, client)
+        with self._lock:
+            self.clients[client.client_id] = panel
+
+    def _disconnect(self, client: Any) -> None:
+        with self._lock:
+            self.clients.pop(client.client_id, None)
+
+    def close(self) -> None:
+        self._stop.set()
+
+    # ----- texts -----
+    def header_text(self) -> str:
+        src = self.studio.state.source
+        banner = f"**⚠ UNTRAINED POLICY**: {src.label}" if src.untrained else f"policy: {src.label}"
+        return (f"### Lan-o3dp Studio\nLeft: **guided** (cost guidance keeps the arm away from obstacles). "
+                f"Right: **unguided**. Same seed, same noise.\n\n{banner}")
+
+    def plan_text(self) -> str:
+        plan = self.studio.state.plan
+        if not plan:
+            return "no instruction yet"
+        warn = "".join(f"\n- ⚠ {w}" for w in plan["warnings"])
+        return (f"**plan** skill `{plan['skill']}` · targets {', '.join(plan['targets'])} · "
+                f"obstacles {', '.join(plan['obstacles']) or 'none'} ({plan['source']}){warn}")
+
+    def status_text(self) -> str:
+        st, runner = self.studio.state, self.studio.runner
+        snap = st.snapshot()
+        run = "running" if runner.running else ("done" if snap["done"] else "paused")
+        inf = snap["last_inference_s"]
+        lines = [f"**{st.task}** · seed {st.seed} · {run} · step {snap['control_step']} · "
+                 f"sim {snap['sim_time']:.1f} s · real-time factor {runner.real_time_factor:.2f} · "
+                 f"inference {'-' if inf is None else f'{inf * 1000:.0f} ms'}"]
+        if runner.error:
+            lines.append(f"⚠ {runner.error}")
+        for side in snap["sides"]:
+            clear = "-" if side["min_clearance"] is None else f"{side['min_clearance'] * 100:.1f} cm"
+            lines.append(f"- **{side['label']}** ({side['guidance']['mode']}, rho {side['guidance']['rho']:.3f}): "
+                         f"collisions {side['collisions']} · min clearance {clear} · "
+                         f"{'SUCCESS' if side['success'] else ('failed' if side['done'] else 'running')}")
+        return "\n".join(lines)
+
+    def train_text(self) -> str:
+        job = self._train
+        if not job:
+            return f"demos of this task go to `runs/demos/{self.studio.state.task}.zarr`"
+        return job.get("status", "")
+
+    # ----- plots -----
+    def plot_data(self) -> tuple[tuple, tuple]:
+        st = self.studio.state
+        inf = st.loop.last_inference
+        if inf is not None and inf.result.history is not None:
+            cost = inf.result.history.cost  # (K, B)
+            x = np.arange(len(cost), dtype=float)
+            cost_data = (x, *[np.nan_to_num(cost[:, i], nan=0.0) for i in range(cost.shape[1])])
+        else:
+            z = np.zeros(1)
+            cost_data = (z, z, z)
+        traces = st.traces
+        n = min(len(t.steps) for t in traces) if traces else 0
+        if n:
+            x = np.asarray(traces[0].steps[:n], float)
+            clear = (x, *[np.nan_to_num(np.asarray(t.clearance[:n], float), nan=0.0, posinf=0.0) for t in traces])
+        else:
+            z = np.zeros(1)
+            clear = (z, z, z)
+        return cost_data, clear
+
+    def _run(self) -> None:
+        while not self._stop.wait(self._period):
+            try:
+                self._poll_training()
+                status, plan, train = self.status_text(), self.plan_text(), self.train_text()
+                cost, clear = self.plot_data()
+                header = self.header_text()
+                with self._lock:
+                    panels = list(self.clients.values())
+                for panel in panels:
+                    panel.header.content = header
+                    panel.refresh(status, plan, cost, clear, train)
+            except Exception:
+                import traceback
+
+                traceback.print_exc()
+
+    # ----- gizmos -----
+    def set_gizmos(self, panel: _ClientPanel, on: bool) -> None:
+        """Transform controls on every obstacle of the guided side, in that client's scene only."""
+        for handle in self._gizmos.values():
+            handle.remove()
+        self._gizmos.clear()
+        if not on:
+            return
+        from studio.scene import SIDE_OFFSET_Y
+
+        state = self.studio.state
+        frame = state.frame
+        offset = np.array([0.0, SIDE_OFFSET_Y[0], 0.0])
+        for name, (_spec, role, pos, _wxyz) in frame.sides[0].objects.items():
+            if role != "obstacle":
+                continue
+            handle = panel.client.scene.add_transform_controls(
+                f"/gizmo/{name}", scale=0.18, position=pos + offset, disable_rotations=True, depth_test=False)
+
+            def moved(event: Any, name: str = name, handle: Any = handle) -> None:
+                p = np.asarray(handle.position) - offset
+                state.move_object(name, p)
+
+            handle.on_update(panel.guard(moved))
+            self._gizmos[name] = handle
+
+    # ----- training -----
+    def start_training(self, epochs: int) -> None:
+        """``lan-o3dp train`` on this task's collected demos, in the background; loads the result."""
+        if self._train.get("proc") is not None and self._train["proc"].poll() is None:
+            raise RuntimeError("a training job is already running")
+        task = self.studio.state.task
+        demos = self.studio.demos_root / f"{task}.zarr"
+        if not demos.exists():
+            raise FileNotFoundError(f"no demonstrations for {task} at {demos}: collect some first (Mode: Collect)")
+        out = TRAIN_RUNS / f"{task}-{time.strftime('%Y%m%d-%H%M%S')}"
+        out.parent.mkdir(parents=True, exist_ok=True)
+        log = open(out.parent / f"{out.name}.log", "w")
+        proc = subprocess.Popen([sys.executable, "-m", "studio", "train", "--task", task, "--demos", str(demos),
+                                 "--out", str(out), "--epochs", str(epochs), "--no-progress"],
+                                stdout=log, stderr=subprocess.STDOUT)
+        self._train = {"proc": proc, "out": out, "epochs": epochs, "status": f"training {task}: starting"}
+
+    def _poll_training(self) -> None:
+        job = self._train
+        proc = job.get("proc")
+        if proc is None:
+            return
+        log = job["out"] / "log.jsonl"
+        done_epochs = len(log.read_text().splitlines()) if log.exists() else 0
+        code = proc.poll()
+        if code is None:
+            job["status"] = f"training: epoch {done_epochs}/{job['epochs']}"
+            return
+        job["proc"] = None
+        if code != 0:
+            job["status"] = f"training failed (exit {code}); see `{job['out'].parent / (job['out'].name + '.log')}`"
+            return
+        checkpoint = job["out"] / "checkpoint"
+        self.studio.runner.pause()
+        self.studio.state.load_checkpoint(checkpoint)
+        job["status"] = f"trained and loaded `{checkpoint}`"
+
+
+def embed_html(recording: bytes) -> str:
+    """A standalone HTML page that plays a ``.viser`` recording (viser's client, data inline)."""
+    import viser
+
+    client = (Path(viser.__file__).parent / "client" / "build" / "index.html").read_text()
+    data = base64.b64encode(recording).decode("ascii")
+    script = f'<script>window.__VISER_EMBED_DATA__="{data}";window.__VISER_EMBED_CONFIG__={{darkMode:false}};</script>'
+    head = client.index("</head>")
+    return client[:head] + script + client[head:]

@@ -1,0 +1,377 @@
+"""The viser scene: both workcells side by side, the segmented clouds, C_ob and Q*, denoising.
+
+Per side (offset along y, the guided side on the left of the default view):
+
+- the Panda from pybullet_data's URDF (yourdfpy with a ``package://`` handler, ViserUrdf),
+  joint states interpolated between control steps; objects as meshes; the table;
+- object-centric clouds coloured by role (targets green/teal, obstacles red), the closest
+  obstacle point ``C_ob`` and the Q* region around it (a sphere, or a cylinder with ``xy_only``);
+- the denoising animation of the last inference: ``A_k`` at every denoising step (or
+  ``A_0|k`` on a toggle) sharpening from noise into the plan, the executed steps drawn
+  bold and the rest of the horizon faint, then the executed path as a trail;
+- a label with the side's settings and live figures.
+
+Updates run in one thread at ``hz`` (20..60: viser sends in 60 Hz windows; an unthrottled
+loop starves it), reading :attr:`studio.state.StudioState.frame` snapshots only, never
+pybullet, so a long inference never stalls the view.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from studio.state import SIDE_LABELS, Frame, StudioState
+
+SIDE_OFFSET_Y = (-0.85, 0.85)  # guided left, unguided right (default view looks along -x)
+SIDE_COLOURS = ((30, 120, 255), (255, 140, 0))  # plan colour of each side
+TARGET_COLOURS = ((40, 200, 90), (0, 190, 200), (150, 220, 60))
+OBSTACLE_COLOUR = (230, 40, 40)
+TABLE_COLOUR = (200, 175, 140)
+
+
+def panda_urdf() -> Any:
+    """pybullet_data's Panda as a yourdfpy URDF, ``package://`` resolved against its folder."""
+    import pybullet_data
+    import yourdfpy
+
+    path = Path(pybullet_data.getDataPath()) / "franka_panda" / "panda.urdf"
+    root = path.parent
+
+    def handler(fname: str) -> str:
+        if fname.startswith("package://"):
+            rest = fname[len("package://"):]
+            candidate = root / rest
+            if not candidate.exists() and "/" in rest:  # package://<pkg>/meshes/... -> <root>/meshes/...
+                candidate = root / rest.split("/", 1)[1]
+            return str(candidate)
+        return fname if Path(fname).is_absolute() else str(root / fname)
+
+    return yourdfpy.URDF.load(str(path), load_meshes=True, build_scene_graph=True, filename_handler=handler)
+
+
+def _rgb(spec: Any) -> tuple[int, int, int]:
+    from sim.vocabulary import COLORS
+
+    r, g, b, _ = COLORS.get(spec.color, (0.6, 0.6, 0.6, 1.0))
+    return int(r * 255), int(g * 255), int(b * 255)
+
+
+def _wxyz_from_matrix(m: np.ndarray) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    x, y, z, w = Rotation.from_matrix(m).as_quat()
+    return np.array([w, x, y, z])
+
+
+class _SideNodes:
+    """The scene nodes of one side."""
+
+    def __init__(self, server: Any, index: int, urdf: Any) -> None:
+        from viser.extras import ViserUrdf
+
+        self.index = index
+        self.root = f"/side{index}"
+        self.server = server
+        scene = server.scene
+        scene.add_frame(self.root, show_axes=False, position=(0.0, SIDE_OFFSET_Y[index], 0.0))
+        scene.add_box(f"{self.root}/table", color=TABLE_COLOUR, dimensions=(1.3, 1.5, 0.05),
+                      position=(0.45, 0.0, -0.025), receive_shadow=True)
+        self.robot = ViserUrdf(server, urdf, root_node_name=f"{self.root}/robot")
+        self.objects: dict[str, Any] = {}
+        self.object_versions: dict[str, Any] = {}
+        self.clouds: dict[str, Any] = {}
+        self.c_ob = scene.add_icosphere(f"{self.root}/c_ob", radius=0.012, color=(255, 0, 0), visible=False)
+        self.q_sphere = scene.add_icosphere(f"{self.root}/q_star", radius=1.0, color=(255, 60, 60), opacity=0.18,
+                                            visible=False, cast_shadow=False)
+        self.q_cyl = scene.add_cylinder(f"{self.root}/q_star_xy", radius=1.0, height=0.8, color=(255, 60, 60),
+                                        opacity=0.15, visible=False, cast_shadow=False)
+        self.plan_line: Any = None
+        self.plan_points: Any = None
+        self.trail: Any = None
+        self.label = scene.add_label(f"{self.root}/label", SIDE_LABELS[index], position=(0.45, 0.0, 0.75),
+                                     font_screen_scale=1.1, anchor="bottom-center")
+        self.frustum: Any = None
+        self.cloud_highlight: set[str] = set()
+        self._last_trail_len = -1
+
+    # ----- objects -----
+    def sync_objects(self, side: Any) -> None:
+        """Create, replace or remove object meshes to match ``side.objects`` (on a version change)."""
+        from sim.objects import object_mesh
+
+        scene = self.server.scene
+        for name in list(self.objects):
+            if name not in side.objects or self.object_versions[name] is not side.objects[name][0]:
+                self.objects.pop(name).remove()
+                self.object_versions.pop(name)
+        for name, (spec, role, pos, wxyz) in side.objects.items():
+            if name in self.objects:
+                continue
+            mesh = object_mesh(spec).copy()
+            mesh.visual.face_colors = (*_rgb(spec), 255)
+            self.objects[name] = scene.add_mesh_trimesh(f"{self.root}/objects/{name}", mesh, position=pos, wxyz=wxyz)
+            self.object_versions[name] = spec
+        for name in list(self.clouds):
+            if name not in side.clouds:
+                self.clouds.pop(name).remove()
+
+    def update_objects(self, side: Any) -> None:
+        for name, (_spec, _role, pos, wxyz) in side.objects.items():
+            node = self.objects.get(name)
+            if node is not None:
+                node.position, node.wxyz = pos, wxyz
+
+    def update_clouds(self, side: Any, show: bool) -> None:
+        scene = self.server.scene
+        targets = [n for n, o in side.objects.items() if o[1] == "target"]
+        for name, pts in side.clouds.items():
+            role = side.objects[name][1] if name in side.objects else "other"
+            if role == "target":
+                colour = TARGET_COLOURS[targets.index(name) % len(TARGET_COLOURS)]
+            elif role == "obstacle":
+                colour = OBSTACLE_COLOUR
+            else:
+                colour = (160, 160, 160)
+            size = 0.011 if name in self.cloud_highlight else 0.007
+            if len(pts) == 0:
+                pts = np.zeros((1, 3), np.float32)
+            self.clouds[name] = scene.add_point_cloud(f"{self.root}/clouds/{name}", np.asarray(pts, np.float32),
+                                                      colors=colour, point_size=size, point_shape="circle",
+                                                      visible=show)
+
+    def update_camera(self, camera: Any, show: bool) -> None:
+        if self.frustum is not None:
+            self.frustum.remove()
+        t = camera.world_T_camera
+        k = camera.intrinsics
+        fov = 2 * np.arctan(0.5 * k.height / k.fy)
+        self.frustum = self.server.scene.add_camera_frustum(
+            f"{self.root}/camera", fov=float(fov), aspect=k.width / k.height, scale=0.12,
+            color=(90, 90, 90), wxyz=_wxyz_from_matrix(t[:3, :3]), position=t[:3, 3], visible=show)
+
+    # ----- guidance and plan -----
+    def update_guidance(self, c_ob: np.ndarray | None, params: Any, show: bool) -> None:
+        visible = c_ob is not None and show
+        self.c_ob.visible = visible
+        self.q_sphere.visible = visible and not params.xy_only and params.active
+        self.q_cyl.visible = visible and params.xy_only and params.active
+        if c_ob is None:
+            return
+        self.c_ob.position = c_ob
+        q = max(float(params.q_star), 1e-3)
+        self.q_sphere.position, self.q_sphere.scale = c_ob, (q, q, q)
+        self.q_cyl.position, self.q_cyl.scale = (c_ob[0], c_ob[1], 0.4), (q, q, 1.0)
+
+    def update_plan(self, positions: np.ndarray, start: int, n_exec: int, sharpness: float) -> None:
+        """Draw one trajectory ``positions (Ta, 3)``: executed steps bold, the rest faint."""
+        scene = self.server.scene
+        base = np.array(SIDE_COLOURS[self.index], float)
+        grey = np.array((150, 150, 150), float)
+        colour = (grey + (base - grey) * sharpness).astype(np.uint8)
+        faint = (colour * 0.45 + 255 * 0.55).astype(np.uint8)
+        seg = np.stack([positions[:-1], positions[1:]], axis=1)  # (Ta-1, 2, 3)
+        executed = np.zeros(len(seg), bool)
+        executed[start:start + n_exec - 1] = True
+        colours = np.where(executed[:, None, None], colour[None, None], faint[None, None]).repeat(2, axis=1)
+        self.plan_line = scene.add_line_segments(f"{self.root}/plan/line", seg.astype(np.float32), colours,
+                                                 thickness=4.0, thickness_units="screen")
+        point_colours = np.tile(faint, (len(positions), 1))
+        point_colours[start:start + n_exec] = colour
+        self.plan_points = scene.add_point_cloud(f"{self.root}/plan/points", positions.astype(np.float32),
+                                                 colors=point_colours, point_size=0.014, point_shape="circle")
+
+    def update_trail(self, trail: np.ndarray) -> None:
+        if len(trail) == self._last_trail_len or len(trail) < 2:
+            return
+        self._last_trail_len = len(trail)
+        seg = np.stack([trail[:-1], trail[1:]], axis=1).astype(np.float32)
+        self.trail = self.server.scene.add_line_segments(f"{self.root}/trail", seg, (40, 40, 40),
+                                                         thickness=3.0, thickness_units="screen")
+
+
+class Scene:
+    """Keeps the viser scene in step with the studio's state, at ``hz`` updates per second."""
+
+    def __init__(self, server: Any, state: StudioState, runner: Any, *, hz: float = 30.0, teleop: Any = None) -> None:
+        if not 1 <= hz <= 60:
+            raise ValueError(f"scene rate must be within 1..60 Hz (viser sends in 60 Hz windows), got {hz=}")
+        self.server, self.state, self.runner, self.teleop = server, state, runner, teleop
+        self.period = 1.0 / hz
+        self.show_clouds = True
+        self.show_clean = False  # draw A_0|k instead of A_k
+        self.show_camera = True
+        self.scrub: int | None = None  # a fixed denoising step to show (presenter mode)
+        self.updates = 0  # frames pushed (the page counts what it receives; see the benchmark)
+        self.animation_fraction = 0.7  # of the interval until the next inference
+        self.mode = "Deploy"
+        self.recorder: Any = None
+        server.scene.set_up_direction("+z")
+        server.scene.add_light_hemisphere("/light/sky", intensity=0.7)
+        server.scene.add_light_directional("/light/sun", intensity=1.6, position=(1.5, -1.0, 3.0), cast_shadow=True)
+        urdf = panda_urdf()
+        self.sides = [_SideNodes(server, i, urdf) for i in range(len(SIDE_LABELS))]
+        self._version = -1
+        self._frame_seq = -1
+        self._inference_seq = -1
+        self._anim_start = 0.0
+        self._anim_frame = -1
+        self._prev_joints: list[np.ndarray] | None = None
+        self._joints_from_wall = 0.0
+        self._step_wall = 0.1  # measured wall seconds per control step
+        self._camera_version = None
+        server.on_client_connect(self._on_connect)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="studio-scene", daemon=True)
+        self._thread.start()
+
+    @staticmethod
+    def _on_connect(client: Any) -> None:
+        client.camera.position = (2.4, 0.0, 1.55)
+        client.camera.look_at = (0.3, 0.0, 0.15)
+        client.camera.up_direction = (0.0, 0.0, 1.0)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)
+
+    # ----- loop -----
+    def _run(self) -> None:
+        next_t = time.perf_counter()
+        while not self._stop.is_set():
+            try:
+                self.update()
+            except Exception:  # never let the view thread die in front of an audience
+                import traceback
+
+                traceback.print_exc()
+            next_t += self.period
+            delay = next_t - time.perf_counter()
+            if delay < 0:
+                next_t = time.perf_counter()
+                delay = 0.0
+            self._stop.wait(delay)
+
+    def update(self) -> None:
+        """Push one scene update from the latest frame."""
+        frame: Frame | None = self.state.frame
+        if frame is None:
+            return
+        now = time.perf_counter()
+        with self.server.atomic():
+            if frame.version != self._version:
+                for nodes, side in zip(self.sides, frame.sides):
+                    nodes.sync_objects(side)
+                self._version = frame.version
+                self._frame_seq = -1
+            if frame.seq != self._frame_seq:
+                self._new_frame(frame, now)
+            self._interpolate_robot(frame, now)
+            self._animate(frame, now)
+        if self.recorder is not None:
+            self.recorder.insert_sleep(self.period)
+        self.updates += 1
+
+    def _new_frame(self, frame: Frame, now: float) -> None:
+        if self._frame_seq >= 0 and self._prev_joints is not None:
+            self._step_wall = 0.7 * self._step_wall + 0.3 * min(max(now - self._joints_from_wall, 0.02), 2.0)
+        self._prev_joints = getattr(self, "_cur_joints", None)
+        self._cur_joints = [s.joints for s in frame.sides]
+        self._joints_from_wall = now
+        self._frame_seq = frame.seq
+        plan = self.state.plan or {}
+        highlight = set(plan.get("targets", [])) | set(plan.get("obstacles", []))
+        for nodes, side in zip(self.sides, frame.sides):
+            nodes.cloud_highlight = highlight
+            nodes.update_objects(side)
+            nodes.update_clouds(side, self.show_clouds)
+            nodes.update_trail(side.trail)
+        if self._camera_version != (frame.version, id(frame.camera), self.show_camera):
+            for nodes in self.sides:
+                nodes.update_camera(frame.camera, self.show_camera)
+            self._camera_version = (frame.version, id(frame.camera), self.show_camera)
+        inf = frame.inference
+        for i, nodes in enumerate(self.sides):
+            c_ob = None if inf is None or inf.c_ob is None else inf.c_ob[i]
+            params = self.state.loop.sides[i].guidance if inf is None else inf.guidance[i]
+            nodes.update_guidance(c_ob, params, self.show_clouds)
+            nodes.label.text = self.side_text(i)
+
+    def side_text(self, i: int) -> str:
+        """The label over side ``i``: its settings and figures."""
+        side = self.state.loop.sides[i]
+        g, f = side.guidance, side.figures
+        setting = "UNGUIDED" if not g.active else f"GUIDED {g.mode} rho={g.rho:.3f} Q*={g.q_star:.2f}"
+        clear = "-" if f.min_clearance == float("inf") else f"{f.min_clearance * 100:.1f} cm"
+        done = "SUCCESS" if f.success else ("done" if f.done else "running")
+        return f"{setting}\ncollisions {f.collisions} | min clearance {clear} | {done}"
+
+    def _interpolate_robot(self, frame: Frame, now: float) -> None:
+        prev, cur = self._prev_joints, self._cur_joints
+        alpha = 1.0 if prev is None else min(1.0, (now - self._joints_from_wall) / max(self._step_wall, 1e-3))
+        for i, nodes in enumerate(self.sides):
+            q = cur[i] if prev is None or len(prev[i]) != len(cur[i]) else prev[i] + alpha * (cur[i] - prev[i])
+            nodes.robot.update_cfg(np.concatenate([q[:7], q[7:8]]))
+
+    def _animate(self, frame: Frame, now: float) -> None:
+        inf = frame.inference
+        if inf is None or inf.result.history is None:
+            return
+        if frame.inference_seq != self._inference_seq:
+            self._inference_seq = frame.inference_seq
+            self._anim_start = now
+            self._anim_frame = -1
+        hist = inf.result.history
+        k = len(hist.timesteps)
+        if self.scrub is not None:
+            index = min(max(int(self.scrub), 0), k)
+        else:
+            duration = max(0.4, self.animation_fraction * inf.n_executed * self._step_wall)
+            index = min(k, int((now - self._anim_start) / duration * (k + 1)))
+        if index == self._anim_frame:
+            return
+        self._anim_frame = index
+        traj = hist.a0 if self.show_clean else hist.a_k
+        for i, nodes in enumerate(self.sides):
+            positions = inf.result.actions[i, :, :3] if index >= k else traj[index, i, :, :3]
+            nodes.update_plan(np.asarray(positions), inf.start, inf.n_executed, sharpness=index / k)
+
+    def force_redraw(self) -> None:
+        """Redraw everything at the next update (after a display toggle)."""
+        self._frame_seq = -1
+        self._anim_frame = -1
+        self._camera_version = None
+
+    def set_mode(self, mode: str) -> None:
+        """"Deploy": the two sides; "Collect": the teleop simulation in place of the left side."""
+        self.mode = mode
+        self.force_redraw()
+
+    # ----- recording -----
+    def start_recording(self) -> None:
+        """Record every scene update from now on (see :meth:`stop_recording`)."""
+        self.recorder = self.server.get_scene_serializer()
+
+    def stop_recording(self, folder: Path) -> list[Path]:
+        """Write the recording as ``.viser`` and as a standalone HTML page; returns both paths."""
+        from studio.panels import embed_html
+
+        recorder, self.recorder = self.recorder, None
+        if recorder is None:
+            raise RuntimeError("not recording")
+        data = recorder.serialize()
+        folder.mkdir(parents=True, exist_ok=True)
+        stem = folder / f"{self.state.task}-{time.strftime('%Y%m%d-%H%M%S')}"
+        viser_path, html_path = stem.with_suffix(".viser"), stem.with_suffix(".html")
+        viser_path.write_bytes(data)
+        html_path.write_text(embed_html(data))
+        return [viser_path, html_path]
+
+    @property
+    def animation_step(self) -> int:
+        """The denoising step on screen (K = the final plan)."""
+        return self._anim_frame

@@ -1,0 +1,233 @@
+"""The studio's HTTP API and control token (FastAPI TestClient), and viser GUI hijack attempts."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import time
+
+import pytest
+from fastapi.testclient import TestClient
+
+from policy import PolicyConfig
+from studio.api import RedactTokens, make_check_token
+from studio.app import Studio, default_env_factory, free_port
+
+TOKEN = "test-token-123"
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+TINY = PolicyConfig(task="pour", unet_preset="micro", n_points=64, encoder_dim=16)
+
+
+@pytest.fixture(scope="module")
+def studio():
+    s = Studio("pour", port=free_port(), api_port=free_port(), token=TOKEN, teleop=False, policy_config=TINY,
+               env_factory=default_env_factory(n_points=64, image_size=(64, 64)), scene_hz=20)
+    s.state.set_guidance(s.state.guidance.replace(steps=4))
+    yield s
+    s.close()
+
+
+@pytest.fixture(scope="module")
+def http(studio):
+    with TestClient(studio.api) as client:
+        yield client
+
+
+def _wait(cond, timeout=30.0) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def test_read_endpoints_answer_viewers(http, studio) -> None:
+    health = http.get("/api/health").json()
+    assert health["status"] == "ok" and health["task"] == "pour"
+    assert health["untrained"] is True and "UNTRAINED" in health["policy"]
+    assert "pour" in http.get("/api/tasks").json()["tasks"]
+    skills = {s["name"]: s for s in http.get("/api/policies").json()["skills"]}
+    assert skills["pour"]["targets"] == ["bowl", "pan"]
+    assert http.get("/api/guidance").json()["steps"] == 4
+    assert isinstance(http.get("/api/demos").json()["stores"], list)
+    sides = http.get("/api/rollouts/state").json()["sides"]
+    assert [s["label"] for s in sides] == ["guided", "unguided"]
+    assert http.get("/docs").status_code == 200
+    assert "viser" in http.get("/viser/").text.lower()
+    root = http.get("/", follow_redirects=False)
+    assert root.status_code in (302, 307) and f"websocket=ws://" in root.headers["location"]
+
+
+@pytest.mark.parametrize("method, path, body", [
+    ("put", "/api/guidance", {"rho": 0.05}),
+    ("post", "/api/instruction", {"text": "pour the bowl into the pan"}),
+    ("post", "/api/rollouts", {"action": "start"}),
+    ("post", "/api/rollouts", {"action": "reset", "seed": 3}),
+])
+def test_state_changing_calls_need_the_token(http, studio, method, path, body) -> None:
+    before = http.get("/api/rollouts/state").json()
+    for headers in ({}, {"Authorization": "Bearer wrong"}, {"Authorization": TOKEN}):
+        r = getattr(http, method)(path, json=body, headers=headers)
+        assert r.status_code == 403, (path, headers, r.text)
+        assert "token" in r.json()["detail"]
+    after = http.get("/api/rollouts/state").json()
+    assert after["seed"] == before["seed"] and after["sides"][0]["guidance"] == before["sides"][0]["guidance"]
+    assert studio.runner.running is False
+
+
+def test_guidance_put_takes_effect_at_the_next_inference_and_history_carries_it(http, studio) -> None:
+    r = http.put("/api/guidance", json={"rho": 0.031, "q_star": 0.12}, headers=AUTH)
+    assert r.status_code == 200 and r.json()["rho"] == pytest.approx(0.031)
+    assert http.get("/api/guidance").json()["q_star"] == pytest.approx(0.12)
+    n = studio.state.loop.n_inferences
+    assert http.post("/api/rollouts", json={"action": "step"}, headers=AUTH).status_code == 200
+    assert _wait(lambda: studio.state.loop.n_inferences > n)
+    hist = studio.state.loop.last_inference.result.history
+    guided = [g for g in hist.guidance if g["mode"] != "none"]
+    if guided:  # the guided side sees the obstacle
+        assert guided[0]["rho"] == pytest.approx(0.031) and guided[0]["q_star"] == pytest.approx(0.12)
+    assert studio.state.loop.sides[0].guidance.rho == pytest.approx(0.031)
+
+
+@pytest.mark.parametrize("body, word", [
+    ('{"rho": NaN}', "rho"),
+    ('{"rho": Infinity}', "rho"),
+    ('{"q_star": -Infinity}', "q_star"),
+    ('{"rho": -0.1}', "rho"),
+    ('{"q_star": 5.0}', "q_star"),
+    ('{"mode": "banana"}', "mode"),
+    ('{"steps": 0}', "steps"),
+    ('{"colour": "red"}', "colour"),
+])
+def test_bad_guidance_is_422_and_the_running_rollout_continues(http, studio, body, word) -> None:
+    assert http.post("/api/rollouts", json={"action": "start"}, headers=AUTH).status_code == 200
+    before = http.get("/api/guidance").json()
+    step0 = studio.state.loop.control_step
+    r = http.put("/api/guidance", content=body, headers={**AUTH, "Content-Type": "application/json"})
+    assert r.status_code == 422, r.text
+    assert word in r.json()["detail"]
+    assert http.get("/api/guidance").json() == before
+    assert studio.runner.running
+    assert _wait(lambda: studio.state.loop.control_step > step0 or studio.state.loop.done), "the rollout stopped"
+    http.post("/api/rollouts", json={"action": "pause"}, headers=AUTH)
+
+
+def test_rollout_commands_validate_and_reset_with_seed(http, studio) -> None:
+    assert http.post("/api/rollouts", json={"action": "fly"}, headers=AUTH).status_code == 422
+    assert http.post("/api/rollouts", json={"action": "reset", "seed": -1}, headers=AUTH).status_code == 422
+    r = http.post("/api/rollouts", json={"action": "reset", "seed": 5}, headers=AUTH)
+    assert r.status_code == 200
+    state = http.get("/api/rollouts/state").json()
+    assert state["seed"] == 5 and state["control_step"] == 0 and not state["running"]
+
+
+def test_instruction_gives_the_plan_and_bad_text_a_message(http, studio) -> None:
+    r = http.post("/api/instruction", json={"text": "pour the bowl into the pan and keep away from the box"}, headers=AUTH)
+    assert r.status_code == 200, r.text
+    plan = r.json()
+    assert plan["skill"] == "pour" and plan["targets"] == ["bowl", "pan"] and "box" in plan["obstacles"]
+    bad = http.post("/api/instruction", json={"text": "fly me to the moon"}, headers=AUTH)
+    assert bad.status_code == 422 and bad.json()["detail"]
+    assert http.post("/api/instruction", json={"text": ""}, headers=AUTH).status_code == 422
+
+
+def test_token_is_redacted_from_logs_and_checked_in_constant_time() -> None:
+    record = logging.LogRecord("uvicorn.access", logging.INFO, "", 0, '%s - "%s %s HTTP/%s" %d',
+                               ("127.0.0.1:1", "GET", "/ws/teleop?token=s3cret&x=1", "1.1", 101), None)
+    RedactTokens().filter(record)
+    assert "s3cret" not in record.getMessage() and "token=REDACTED&x=1" in record.getMessage()
+    check = make_check_token("abc")
+    assert check("abc") and not check("abd") and not check("") and not check(None)
+
+
+def test_banner_warns_when_bound_beyond_loopback(studio) -> None:
+    assert "WARNING" not in studio.banner() and TOKEN in studio.banner()
+    studio.host = "0.0.0.0"
+    try:
+        text = studio.banner()
+    finally:
+        studio.host = "127.0.0.1"
+    assert "WARNING" in text and "clear text" in text and "WebHID" in text
+
+
+# ----- viser: a raw websocket client without the token changes nothing -----
+# viser counts a client as connected after its first camera message (as a browser sends).
+CAMERA = {"type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0], "position": [2.0, 0.0, 1.0], "fov": 1.0,
+          "near": 0.01, "far": 100.0, "image_height": 480, "image_width": 640, "look_at": [0.0, 0.0, 0.0],
+          "up_direction": [0.0, 0.0, 1.0]}
+
+async def _raw_client(port: int, messages: list[dict], *, linger: float = 1.0) -> None:
+    import msgspec
+    import viser
+    import websockets
+
+    async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"],
+                                  max_size=None) as ws:
+        await ws.send(msgspec.msgpack.encode(CAMERA))
+        await asyncio.sleep(0.8)  # let the server register the client and send its GUI
+        for m in messages:
+            await ws.send(msgspec.msgpack.encode(m))
+        end = time.monotonic() + linger
+        while time.monotonic() < end:  # keep reading so the connection stays healthy
+            try:
+                await asyncio.wait_for(ws.recv(), timeout=0.1)
+            except asyncio.TimeoutError:
+                pass
+
+
+def _slider_uuid(panel) -> str:
+    return panel.controls["g_rho"]._impl.uuid
+
+
+def test_raw_websocket_gui_updates_without_the_token_change_nothing(studio) -> None:
+    port = studio.viser_port
+
+    async def scenario() -> tuple[float, float]:
+        import msgspec
+        import viser
+        import websockets
+
+        async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"],
+                                      max_size=None) as owner_ws:
+            await owner_ws.send(msgspec.msgpack.encode(CAMERA))
+            for _ in range(100):
+                if studio.panels.clients:
+                    break
+                await asyncio.sleep(0.1)
+            await asyncio.sleep(0.5)
+            owner = list(studio.panels.clients.values())[-1]
+            # The owner enters the token through its own GUI (as a browser would).
+            await owner_ws.send(msgspec.msgpack.encode(
+                {"type": "GuiUpdateMessage", "uuid": owner.token_box._impl.uuid, "updates": {"value": TOKEN}}))
+            await owner_ws.send(msgspec.msgpack.encode(
+                {"type": "GuiUpdateMessage", "uuid": owner.unlock._impl.uuid, "updates": {"value": True}}))
+            for _ in range(60):
+                if owner.authorised and "g_rho" in owner.controls:
+                    break
+                await asyncio.sleep(0.1)
+            assert owner.authorised
+            rho_uuid = _slider_uuid(owner)
+            rho0 = studio.state.guidance.rho
+            # An intruder without the token: replays the owner's control id, guesses, clicks its unlock.
+            await _raw_client(port, [
+                {"type": "GuiUpdateMessage", "uuid": rho_uuid, "updates": {"value": 0.199}},
+                {"type": "GuiUpdateMessage", "uuid": owner.unlock._impl.uuid, "updates": {"value": True}},
+            ], linger=1.0)
+            intruder_rho = studio.state.guidance.rho
+            # The owner's own update does change it (the test can see a change).
+            await owner_ws.send(msgspec.msgpack.encode(
+                {"type": "GuiUpdateMessage", "uuid": rho_uuid, "updates": {"value": 0.123}}))
+            for _ in range(40):
+                if abs(studio.state.guidance.rho - 0.123) < 1e-9:
+                    break
+                await asyncio.sleep(0.1)
+            return rho0, intruder_rho
+
+    rho0, intruder_rho = asyncio.run(scenario())
+    assert intruder_rho == pytest.approx(rho0), "a client without the token changed the guidance"
+    assert studio.state.guidance.rho == pytest.approx(0.123), "the token holder's slider did not act"
+    intruders = [p for p in studio.panels.clients.values() if not p.authorised]
+    assert all("g_rho" not in p.controls for p in intruders)
+
