@@ -93,7 +93,7 @@ def store_count(controller) -> int:
 
 def test_twist_moves_the_arm_and_the_watchdog_stops_it(rig):
     controller, address = rig
-    with connect(_url(address)) as ws:
+    with connect(_url(address), max_queue=None) as ws:
         reset(ws, 0)
         start = np.array(latest_state(ws)["ee_position"])
         seconds = 1.2
@@ -102,8 +102,9 @@ def test_twist_moves_the_arm_and_the_watchdog_stops_it(rig):
         settled = np.array(latest_state(ws, wait=0.6)["ee_position"])
         later = np.array(latest_state(ws, wait=0.8)["ee_position"])
     moved = settled - start
-    expected = controller.limits.max_linear * seconds
-    assert moved[1] == pytest.approx(expected, rel=0.25), f"moved {moved}, expected {expected:.3f} m along +y"
+    # The last twist holds until the watchdog trips (up to 200 ms): 1.2 to 1.4 s of motion.
+    expected = controller.limits.max_linear * (seconds + controller.limits.watchdog_s / 2)
+    assert moved[1] == pytest.approx(expected, rel=0.2), f"moved {moved}, expected {expected:.3f} m along +y"
     assert abs(moved[0]) < 0.03 and abs(moved[2]) < 0.03, f"moved off-axis: {moved}"
     # The stream stopped: within the watchdog (200 ms) and the arm's lag it halts, then stays.
     assert np.linalg.norm(settled - at_stop) < 0.10
@@ -112,11 +113,11 @@ def test_twist_moves_the_arm_and_the_watchdog_stops_it(rig):
 
 def test_state_messages_arrive_at_least_10_hz(rig):
     _, address = rig
-    with connect(_url(address)) as ws:
+    with connect(_url(address), max_queue=None) as ws:
         drain(ws)
-        time.sleep(1.0)
+        time.sleep(2.0)
         states = [m for m in drain(ws) if m["type"] == "state"]
-    assert len(states) >= 10, f"{len(states)} state messages in one second"
+    assert len(states) >= 20, f"{len(states)} state messages in two seconds"
     s = states[-1]
     assert {"ee_position", "gripper", "recording", "episodes", "task"} <= set(s)
     assert s["task"] == "reach_target" and s["target_episodes"] == 40
@@ -125,7 +126,7 @@ def test_state_messages_arrive_at_least_10_hz(rig):
 def test_saved_episode_lands_in_the_store_as_teleop(rig):
     controller, address = rig
     before = store_count(controller)
-    with connect(_url(address)) as ws:
+    with connect(_url(address), max_queue=None) as ws:
         reset(ws, 3)
         assert request(ws, {"type": "record", "action": "start"})["status"] == "started"
         stream(ws, (1, 0, 0), 0.8)
@@ -154,7 +155,7 @@ def test_saved_episode_lands_in_the_store_as_teleop(rig):
 def test_discard_leaves_the_store_unchanged(rig):
     controller, address = rig
     before = store_count(controller)
-    with connect(_url(address)) as ws:
+    with connect(_url(address), max_queue=None) as ws:
         request(ws, {"type": "record", "action": "start"})
         stream(ws, (0, -1, 0), 0.5)
         reply = request(ws, {"type": "record", "action": "discard"})
@@ -186,7 +187,7 @@ def test_malformed_messages_get_an_error_and_change_nothing(rig):
         json.dumps({"type": "record", "action": "save"}),  # not recording
         json.dumps({"type": "reset", "task": "juggle"}),
     ]
-    with connect(_url(address)) as ws:
+    with connect(_url(address), max_queue=None) as ws:
         reset(ws, 0)
         before = latest_state(ws, wait=0.5)
         errors = []
@@ -210,7 +211,7 @@ def test_malformed_messages_get_an_error_and_change_nothing(rig):
 
 def test_gripper_toggle_over_the_socket(rig):
     _, address = rig
-    with connect(_url(address)) as ws:
+    with connect(_url(address), max_queue=None) as ws:
         reset(ws, 0)
         open_state = latest_state(ws)
         ws.send(json.dumps({"type": "gripper", "command": "toggle"}))
