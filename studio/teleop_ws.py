@@ -79,10 +79,16 @@ def add_teleop_routes(
                 await websocket.send_json(document)
 
         async def stream_state() -> None:
+            loop = asyncio.get_running_loop()
+            next_t = loop.time()
             try:
                 while True:
                     await send(controller.state_message())
-                    await asyncio.sleep(period)
+                    next_t += period  # a fixed schedule: the send's own time does not slow the rate
+                    now = loop.time()
+                    if next_t < now - period:
+                        next_t = now
+                    await asyncio.sleep(max(0.0, next_t - now))
             except (WebSocketDisconnect, RuntimeError, OSError):
                 pass  # the client went away; the receive loop ends too
 
