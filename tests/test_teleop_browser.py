@@ -51,6 +51,7 @@ def test_page_reports_webhid_availability(page):
     assert hid.get_attribute("data-available") == "true"  # 127.0.0.1 is a secure context
     assert "WebHID available" in hid.inner_text()
     assert pg.locator("#connect-spacemouse").is_enabled()
+    assert "token" not in pg.url  # moved out of the address bar once read
 
 
 def test_held_key_moves_the_arm_server_side(page):

@@ -1,6 +1,6 @@
 /*
  * The teleoperation device page: keyboard, Gamepad API and WebHID SpaceMouse -> one
- * normalised twist streamed over /ws/teleop at 40 Hz (the server wants >= 30 Hz and stops the
+ * normalised twist streamed over /ws/teleop at 50 Hz (the server wants >= 30 Hz and stops the
  * arm 200 ms after the stream stops). Messages follow studio/teleop_messages.py, documented
  * in docs/teleop.md. Buttons become gripper / record / reset messages on their press.
  *
@@ -10,7 +10,7 @@
 (function (root) {
   "use strict";
 
-  const SEND_HZ = 40;
+  const SEND_HZ = 50; // margin over the 30 Hz floor: busy machines stretch timers
   const GAMEPAD_DEADZONE = 0.1; // LeRobot's
   const SLOW_FACTOR = 0.3; // Shift held: fine motion
 
@@ -106,6 +106,13 @@
     const params = new URLSearchParams(win.location.search);
     const wsPath = (doc.body.dataset.wsPath || "/ws/teleop");
     let token = params.get("token") || win.sessionStorage.getItem("lan-o3dp-token") || "";
+    if (params.get("token")) {
+      // Keep the token out of the address bar, history and screenshots; the tab remembers it.
+      win.sessionStorage.setItem("lan-o3dp-token", token);
+      params.delete("token");
+      const rest = params.toString();
+      win.history.replaceState(null, "", win.location.pathname + (rest ? "?" + rest : "") + win.location.hash);
+    }
     const held = new Set();
     const prevPad = {};
     let socket = null;
