@@ -189,7 +189,6 @@ class TeleopController:
             self._gripper_closed = bool(self.env.robot.gripper_closed)
             self._owner: str | None = None
             self._owner_time = -math.inf
-            self._driven_by: str | None = None
         self._closed = self._gripper_closed
         self._publish(moving=False)
 
@@ -225,7 +224,10 @@ class TeleopController:
         pos = np.clip(np.asarray(position, float).reshape(3), WORKSPACE_LOW, WORKSPACE_HIGH)
         if not np.all(np.isfinite(pos)):
             raise TeleopError(f"goal position must be finite, got {position!r}")
-        rot = Rotation.from_quat(np.asarray(quat_xyzw, float).reshape(4))
+        quat = np.asarray(quat_xyzw, float).reshape(4)
+        if not (np.all(np.isfinite(quat)) and np.linalg.norm(quat) > 1e-6):
+            raise TeleopError(f"goal orientation must be a non-zero finite quaternion (x, y, z, w), got {quat_xyzw!r}")
+        rot = Rotation.from_quat(quat)
         with self._inputs:
             if not self._claim(source, self._clock()):
                 raise self._refused()

@@ -82,7 +82,7 @@ def test_space_toggles_the_gripper_and_enter_backspace_record(page):
     pg.keyboard.press("Backspace")
     wait_for(lambda: not controller.state_message()["recording"], what="the discard")
     assert controller.state_message()["episodes"] == 0
-    assert "discarded" in pg.locator("#last-record").inner_text()
+    wait_for(lambda: "discarded" in pg.locator("#last-record").inner_text(), what="the page to show the discard")
 
 
 def test_page_streams_twists_at_30_hz_or_more(page):
