@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 from typing import Any
 
 from studio.cli import CliError, add_json_flag, emit
@@ -22,8 +23,11 @@ def _bench_policy(args: argparse.Namespace) -> int:
         raise CliError(f"unknown backend(s) {unknown}; backends are {list(BACKENDS)}")
     if args.repeats < 1 or args.threads < 1:
         raise CliError(f"--repeats and --threads must be >= 1, got {args.repeats} and {args.threads}")
+    schedulers = tuple(args.schedulers.split(","))
+    if not schedulers or any(k not in ("ddpm", "ddim") for k in schedulers):
+        raise CliError(f"--schedulers must be a comma-separated subset of ddpm,ddim, got {args.schedulers!r}")
     doc = bench_policy(preset=args.preset, threads=args.threads, repeats_ddim=args.repeats,
-                       repeats_ddpm=max(1, args.repeats // 4), backends=backends)
+                       repeats_ddpm=max(1, args.repeats // 4), backends=backends, schedulers=schedulers)
     lines = [f"{doc['model']} threads={doc['threads']}"]
     for r in doc["results"]:
         lines.append(f"{r['backend']:6s} {r['scheduler']}-{r['steps']:<4d} {r['mode']:6s} {r.get('grad', ''):6s} "
@@ -33,6 +37,9 @@ def _bench_policy(args: argparse.Namespace) -> int:
 
 
 def _bench_guidance(args: argparse.Namespace) -> int:
+    if args.checkpoint is not None and not Path(args.checkpoint).exists():
+        raise CliError(f"checkpoint {args.checkpoint} does not exist; give a folder written by "
+                       "`python -m policy.controlled --out DIR` or leave --checkpoint out")
     from policy.benchmark import bench_guidance
     from policy.checkpoint import CheckpointError
 
@@ -59,11 +66,12 @@ def register(commands: Any, bench: Any) -> None:
     p.add_argument("--threads", type=int, default=2, help="CPU threads for torch and ONNX Runtime")
     p.add_argument("--repeats", type=int, default=20, help="timed repeats per DDIM row (DDPM rows: a quarter)")
     p.add_argument("--backends", default="", help="comma-separated subset of torch,onnx (default: all)")
+    p.add_argument("--schedulers", default="ddpm,ddim", help="rows for DDPM-100 and/or DDIM-16 (default: both)")
     add_json_flag(p)
     p.set_defaults(handler=_bench_policy)
 
     g = bench.add_parser("guidance", help="clear rates of guided sampling on the controlled obstacle problem")
-    g.add_argument("--checkpoint", default=None, help="controlled-problem checkpoint (default: train one)")
+    g.add_argument("--checkpoint", default=None, help="controlled-problem checkpoint (default: the shipped one)")
     g.add_argument("--train-steps", type=int, default=3000, help="training steps when no checkpoint is given")
     g.add_argument("--samples", type=int, default=100, help="samples per reported row")
     g.add_argument("--threads", type=int, default=2, help="CPU threads")

@@ -1,0 +1,36 @@
+"""`lan-o3dp bench policy|guidance`: the real command line, tiny budget, in a subprocess."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def lan(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "studio", *args], cwd=ROOT, capture_output=True, text=True,
+                          timeout=300)
+
+
+def test_bench_policy_json_has_every_row_for_torch() -> None:
+    out = lan("bench", "policy", "--json", "--preset", "micro", "--repeats", "1", "--threads", "1",
+              "--backends", "torch", "--schedulers", "ddim")
+    assert out.returncode == 0, out.stderr
+    doc = json.loads(out.stdout)
+    assert doc["threads"] == 1 and doc["model"]["params"] > 0 and doc["model"]["gflop_per_forward"] > 0
+    rows = {(r["scheduler"], r["steps"], r["mode"], r.get("grad"), r["batch"]) for r in doc["results"]}
+    for sched, steps in (("ddim", 16),):
+        assert {(sched, steps, "none", None, 1), (sched, steps, "noisy", None, 1),
+                (sched, steps, "clean", "exact", 1), (sched, steps, "clean", "cheap", 1),
+                (sched, steps, "clean", "cheap", 2)} <= rows
+    assert all(r["ms_p90"] >= r["ms_p50"] > 0 for r in doc["results"])
+
+
+def test_bench_errors_are_json_with_exit_2(tmp_path: Path) -> None:
+    out = lan("bench", "policy", "--json", "--preset", "huge")
+    assert out.returncode == 2 and "presets are" in json.loads(out.stdout)["error"]
+    out = lan("bench", "guidance", "--json", "--checkpoint", str(tmp_path / "missing"))
+    assert out.returncode == 2 and "does not exist" in json.loads(out.stdout)["error"]
