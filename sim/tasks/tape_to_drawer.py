@@ -48,7 +48,7 @@ class TapeToDrawer(Task):
 
     def sample_variation(self, rng: np.random.Generator) -> dict:
         return {
-            "position": [float(rng.uniform(0.70, 0.75)), float(rng.uniform(0.02, 0.16))],
+            "position": [float(rng.uniform(0.70, 0.75)), float(rng.uniform(0.06, 0.18))],
             "yaw": float(np.deg2rad(rng.uniform(-10, 10))),
             "open": float(rng.uniform(0.17, 0.19)),
             "tape": [float(rng.uniform(0.40, 0.52)), float(rng.uniform(-0.28, -0.14))],
@@ -82,8 +82,9 @@ class TapeToDrawer(Task):
         half_d, _, _ = drawer_box(env)
         opening = drawer_open(env)
         drop_center = floor + pull * (half_d - opening / 2 + 0.01)
-        # Grasp the wall on the side toward the robot's right (-y), fingers closing radially.
-        side = np.array([0.0, -1.0])
+        # Grasp the wall on the side toward the robot (-x), fingers closing radially: the
+        # hand's long axis then runs along x, away from the open drawer beside the tape.
+        side = np.array([-1.0, 0.0])
         q = down_quat(math.atan2(side[1], side[0]))
         grasp = np.array([*(tape[:2] + side * rim_r), tape[2] + dims["height"] - 0.012])
         yield Waypoint(grasp + [0, 0, 0.10], q, speed=0.3)
