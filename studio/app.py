@@ -91,6 +91,21 @@ class Studio:
             add_teleop_routes(self.api, self.teleop, self.check_token)
         self._http: Any = None
         self._http_thread: threading.Thread | None = None
+        threading.Thread(target=self._warm_parser, name="studio-parser-warmup", daemon=True).start()
+
+    def _warm_parser(self) -> None:
+        """Load the instruction parser's embedding model now, so the first instruction answers fast."""
+        try:
+            from studio.language import ParseError, parse
+
+            with self.state.lock:
+                objects = self.state.loop.envs[0].objects_json()
+            try:
+                parse(self.state.loop.envs[0].instruction or "pour the bowl into the pan", objects)
+            except ParseError:
+                pass
+        except Exception as exc:  # the parser reports its own errors at the first real instruction
+            print(f"instruction parser warm-up failed: {type(exc).__name__}: {exc}", file=sys.stderr)
 
     def _make_teleop(self, task: str) -> Any:
         if not (_has("studio.teleop") and _has("studio.teleop_ws")):

@@ -44,13 +44,13 @@ class _ClientPanel:
         gui.configure_theme(control_width="large", show_logo=False, dark_mode=False, show_share_button=False)
         self.header = gui.add_markdown(owner.header_text())
         self.status = gui.add_markdown("starting...")
-        with gui.add_folder("Plots", expand_by_default=True):
-            self.cost_plot = self._plot("cost D over denoising steps (last inference)", "denoising step")
-            self.clear_plot = self._plot("clearance over time (m)", "control step")
         with gui.add_folder("Control", expand_by_default=True) as folder:
             self.control_folder = folder
             self.token_box = gui.add_text("Control token", "", hint="the token printed at start-up; viewers without it can only watch")
             self.unlock = gui.add_button("Unlock controls")
+        with gui.add_folder("Plots", expand_by_default=True):
+            self.cost_plot = self._plot("cost D over denoising steps (last inference)", "denoising step")
+            self.clear_plot = self._plot("clearance over time (m)", "control step")
         self.unlock.on_click(self._on_unlock)
 
     def _plot(self, title: str, xlabel: str) -> Any:
@@ -61,7 +61,7 @@ class _ClientPanel:
             (x, x.copy(), x.copy()),
             (uplot.Series(label=xlabel), uplot.Series(label=SIDE_LABELS[0], stroke="#1e78ff", width=2),
              uplot.Series(label=SIDE_LABELS[1], stroke="#ff8c00", width=2)),
-            title=title, aspect=2.0)
+            title=title, aspect=2.2, scales={"x": {"time": False}})
 
     # ----- authorisation -----
     def _on_unlock(self, event: Any) -> None:
@@ -73,10 +73,10 @@ class _ClientPanel:
             self.client.add_notification("Wrong token", "Controls stay locked; the token is printed where the studio was started.",
                                          color="red", auto_close_seconds=4.0)
             return
-        self.authorised = True
         self.token_box.remove()
         self.unlock.remove()
         self.build_controls()
+        self.authorised = True
         self.client.add_notification("Controls unlocked", "You now control this studio.", color="green",
                                      auto_close_seconds=3.0)
 
@@ -312,7 +312,8 @@ class Panels:
     # ----- texts -----
     def header_text(self) -> str:
         src = self.studio.state.source
-        banner = f"**⚠ UNTRAINED POLICY**: {src.label}" if src.untrained else f"policy: {src.label}"
+        banner = (f"**⚠ UNTRAINED POLICY** (random weights; no checkpoint in `studio/checkpoints/{self.studio.state.task}/` yet)"
+                  if src.untrained else f"policy: {src.label}")
         return (f"### Lan-o3dp Studio\nLeft: **guided** (cost guidance keeps the arm away from obstacles). "
                 f"Right: **unguided**. Same seed, same noise.\n\n{banner}")
 
@@ -338,7 +339,7 @@ class Panels:
             clear = "-" if side["min_clearance"] is None else f"{side['min_clearance'] * 100:.1f} cm"
             lines.append(f"- **{side['label']}** ({side['guidance']['mode']}, rho {side['guidance']['rho']:.3f}): "
                          f"collisions {side['collisions']} · min clearance {clear} · "
-                         f"{'SUCCESS' if side['success'] else ('failed' if side['done'] else 'running')}")
+                         f"{'SUCCESS' if side['success'] else ('failed' if side['done'] else 'not done yet')}")
         return "\n".join(lines)
 
     def train_text(self) -> str:

@@ -93,8 +93,8 @@ class _SideNodes:
         self.plan_line: Any = None
         self.plan_points: Any = None
         self.trail: Any = None
-        self.label = scene.add_label(f"{self.root}/label", SIDE_LABELS[index], position=(0.45, 0.0, 0.75),
-                                     font_screen_scale=1.1, anchor="bottom-center")
+        self.label = scene.add_label(f"{self.root}/label", SIDE_LABELS[index], position=(0.3, 0.0, 0.95),
+                                     font_screen_scale=1.0, anchor="bottom-center")
         self.frustum: Any = None
         self.cloud_highlight: set[str] = set()
         self._last_trail_len = -1
@@ -151,8 +151,8 @@ class _SideNodes:
         k = camera.intrinsics
         fov = 2 * np.arctan(0.5 * k.height / k.fy)
         self.frustum = self.server.scene.add_camera_frustum(
-            f"{self.root}/camera", fov=float(fov), aspect=k.width / k.height, scale=0.12,
-            color=(90, 90, 90), wxyz=_wxyz_from_matrix(t[:3, :3]), position=t[:3, 3], visible=show)
+            f"{self.root}/camera", fov=float(fov), aspect=k.width / k.height, scale=0.06,
+            color=(120, 120, 160), thickness=2.0, thickness_units="screen", wxyz=_wxyz_from_matrix(t[:3, :3]), position=t[:3, 3], visible=show)
 
     # ----- guidance and plan -----
     def update_guidance(self, c_ob: np.ndarray | None, params: Any, show: bool) -> None:
@@ -211,8 +211,7 @@ class Scene:
         self.mode = "Deploy"
         self.recorder: Any = None
         server.scene.set_up_direction("+z")
-        server.scene.add_light_hemisphere("/light/sky", intensity=0.7)
-        server.scene.add_light_directional("/light/sun", intensity=1.6, position=(1.5, -1.0, 3.0), cast_shadow=True)
+        server.scene.configure_default_lights(enabled=True, cast_shadow=False)  # shadows cost a lot in software WebGL
         urdf = panda_urdf()
         self.sides = [_SideNodes(server, i, urdf) for i in range(len(SIDE_LABELS))]
         self._version = -1
@@ -231,8 +230,8 @@ class Scene:
 
     @staticmethod
     def _on_connect(client: Any) -> None:
-        client.camera.position = (2.4, 0.0, 1.55)
-        client.camera.look_at = (0.3, 0.0, 0.15)
+        client.camera.position = (2.2, 0.5, 1.3)  # in front of both workcells, left of the panels
+        client.camera.look_at = (0.3, 0.5, 0.1)
         client.camera.up_direction = (0.0, 0.0, 1.0)
 
     def close(self) -> None:
@@ -307,7 +306,7 @@ class Scene:
         g, f = side.guidance, side.figures
         setting = "UNGUIDED" if not g.active else f"GUIDED {g.mode} rho={g.rho:.3f} Q*={g.q_star:.2f}"
         clear = "-" if f.min_clearance == float("inf") else f"{f.min_clearance * 100:.1f} cm"
-        done = "SUCCESS" if f.success else ("done" if f.done else "running")
+        done = "SUCCESS" if f.success else ("failed" if f.done else f"step {f.step}")
         return f"{setting}\ncollisions {f.collisions} | min clearance {clear} | {done}"
 
     def _interpolate_robot(self, frame: Frame, now: float) -> None:

@@ -1,0 +1,138 @@
+"""`lan-o3dp studio` (start the studio) and `lan-o3dp bench studio` (scene updates in a browser).
+
+    lan-o3dp studio [--task pour] [--port 8080] [--api-port 8000] [--host 127.0.0.1]
+    lan-o3dp bench studio --json [--seconds 20]
+
+The benchmark starts a studio, opens it in headless Chromium (Playwright, Debian's
+``/usr/bin/chromium``), starts the two side-by-side rollouts (with the denoising
+animation) and counts, **in the page**, the viser websocket messages that carry scene
+updates per second, together with the policy's inferences in the same window.
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from studio.cli import CliError, add_json_flag, emit
+
+
+def _studio(args: argparse.Namespace) -> int:
+    import sim
+
+    if args.task not in sim.task_names():
+        raise CliError(f"no task named {args.task!r}; tasks: {', '.join(sim.task_names())}")
+    for name in ("port", "api_port"):
+        value = getattr(args, name)
+        if not 1 <= value <= 65535:
+            raise CliError(f"--{name.replace('_', '-')} must be a TCP port 1..65535, got {value}")
+    if args.port == args.api_port:
+        raise CliError(f"--port and --api-port must differ, both are {args.port}")
+    from studio.app import Studio
+
+    studio = Studio(args.task, host=args.host, port=args.port, api_port=args.api_port)
+    print(studio.banner(), flush=True)
+    studio.serve_forever()
+    return 0
+
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
+                 "--disable-sync", "--no-first-run", "--disable-quic"]
+
+# Counts, in the page, the message batches viser's websocket worker hands to the client:
+# every batch that holds at least one non-GUI (scene) message is one scene update received.
+COUNTER_JS = """
+(() => {
+  window.__viserFrames = 0; window.__viserBatches = 0; window.__viserMessages = 0;
+  window.__viserNodes = new Set();
+  const Native = window.Worker;
+  window.Worker = function(url, options) {
+    const worker = new Native(url, options);
+    worker.addEventListener('message', (event) => {
+      const data = event.data;
+      if (!data || data.type !== 'message_batch') return;
+      window.__viserBatches += 1;
+      window.__viserMessages += data.messages.length;
+      for (const m of data.messages) if (m.name) window.__viserNodes.add(String(m.name));
+      if (data.messages.some((m) => !String(m.type).startsWith('Gui'))) window.__viserFrames += 1;
+    });
+    return worker;
+  };
+  window.Worker.prototype = Native.prototype;
+})();
+"""
+
+
+def measure_page_updates(url: str, studio: Any, seconds: float, *, warmup: float = 4.0) -> dict[str, Any]:
+    """Open ``url`` in headless Chromium and count scene messages per second received by the page."""
+    import time
+
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1280, "height": 800})
+            page.add_init_script(COUNTER_JS)
+            page.goto(url)
+            page.wait_for_function("window.__viserFrames > 10", timeout=60_000)
+            studio.runner.start()
+            time.sleep(warmup)
+            f0, b0 = page.evaluate("[window.__viserFrames, window.__viserMessages]")
+            i0, s0, t0 = studio.state.loop.n_inferences, studio.state.loop.control_step, time.perf_counter()
+            time.sleep(seconds)
+            f1, b1 = page.evaluate("[window.__viserFrames, window.__viserMessages]")
+            i1, s1, t1 = studio.state.loop.n_inferences, studio.state.loop.control_step, time.perf_counter()
+        finally:
+            browser.close()
+    wall = t1 - t0
+    return {"page_updates_per_s": round((f1 - f0) / wall, 2), "page_messages_per_s": round((b1 - b0) / wall, 1),
+            "inferences": i1 - i0, "inferences_per_s": round((i1 - i0) / wall, 3),
+            "control_steps_per_s": round((s1 - s0) / wall, 3), "seconds": round(wall, 2)}
+
+
+def _bench(args: argparse.Namespace) -> int:
+    import os
+    import platform
+
+    from studio.app import Studio, free_port
+
+    if not os.path.exists(CHROMIUM):
+        raise CliError(f"the benchmark needs Debian's Chromium at {CHROMIUM} (apt-get install chromium)")
+    if args.seconds <= 0:
+        raise CliError(f"--seconds must be positive, got {args.seconds}")
+    studio = Studio(args.task, port=free_port(), api_port=free_port(), teleop=False, scene_hz=args.scene_hz)
+    try:
+        studio.start_background()
+        result = measure_page_updates(studio.viewer_url, studio, args.seconds)
+        result.update({
+            "task": args.task, "scene_hz_setting": args.scene_hz, "target_updates_per_s": 20,
+            "meets_target": result["page_updates_per_s"] >= 20,
+            "policy": studio.state.source.label, "guidance": studio.state.guidance.to_dict(),
+            "sides": 2, "denoising_animation": True, "machine": f"{platform.machine()}, {os.cpu_count()} CPUs",
+            "real_time_factor": round(studio.runner.real_time_factor, 3),
+        })
+    finally:
+        studio.close()
+    text = (f"scene updates received by the page: {result['page_updates_per_s']} /s "
+            f"(target >= 20), inferences {result['inferences']} in {result['seconds']} s")
+    emit(args, result, text)
+    return 0
+
+
+def register(commands: Any, bench: Any) -> None:
+    """Add ``studio`` and ``bench studio``."""
+    p = commands.add_parser("studio", help="start the browser studio (viser scene + HTTP API)")
+    p.add_argument("--task", default="pour", help="task both sides run at start (default pour)")
+    p.add_argument("--port", type=int, default=8080, help="viser port (default 8080)")
+    p.add_argument("--api-port", type=int, default=8000, help="HTTP API port (default 8000)")
+    p.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1; others print a warning)")
+    p.set_defaults(handler=_studio)
+
+    b = bench.add_parser("studio", help="scene updates per second received by a headless Chromium page")
+    b.add_argument("--task", default="pour")
+    b.add_argument("--seconds", type=float, default=20.0, help="measuring window (after a warm-up)")
+    b.add_argument("--scene-hz", type=float, default=30.0, help="the studio's scene update rate")
+    add_json_flag(b)
+    b.set_defaults(handler=_bench)

@@ -1,0 +1,98 @@
+"""End-to-end: the studio in Debian's Chromium (Playwright): render, unlock, rho slider, instruction.
+
+The screenshot is saved to the test's tmp dir (``studio.png``) to be looked at.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+import pytest
+
+from policy import PolicyConfig
+from studio._cmd_studio import CHROMIUM, CHROMIUM_ARGS, COUNTER_JS
+from studio.app import Studio, default_env_factory, free_port
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
+TOKEN = "browser-token"
+TINY = PolicyConfig(task="pour", unet_preset="micro", n_points=64, encoder_dim=16)
+
+
+@pytest.fixture(scope="module")
+def studio():
+    if not os.path.exists(CHROMIUM):
+        pytest.skip(f"Debian's Chromium is not installed at {CHROMIUM}")
+    s = Studio("pour", port=free_port(), api_port=free_port(), token=TOKEN, teleop=False, policy_config=TINY,
+               env_factory=default_env_factory(n_points=64, image_size=(64, 64)), scene_hz=10)
+    s.state.set_guidance(s.state.guidance.replace(steps=4))
+    s.start_background()
+    yield s
+    s.close()
+
+
+def _poll(cond, timeout: float = 30.0) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.1)
+    return False
+
+
+def _input(page, label: str):
+    """The text input of a viser control with this label (viser's labels carry no ``for``)."""
+    return page.locator(f"xpath=//label[normalize-space()='{label}']/following::input[1]").first
+
+
+def test_studio_in_chromium(studio, tmp_path) -> None:
+    import httpx
+    from PIL import Image
+    from playwright.sync_api import sync_playwright
+
+    api = studio.api_url
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1100, "height": 700})
+            page.add_init_script(COUNTER_JS)
+            page.goto(f"{api}/")  # redirects to viser's client on our origin, pointed at the viser websocket
+            # The robot's meshes reached the page, then let the renderer draw them.
+            page.wait_for_function("[...window.__viserNodes].some((n) => n.startsWith('/side0/robot/'))",
+                                   timeout=90_000)
+            page.get_by_text("UNTRAINED POLICY").first.wait_for(timeout=30_000)
+            toast = page.get_by_text("Software WebGL rendering detected")  # the browser's, not ours
+            if toast.count():
+                page.keyboard.press("Escape")
+            time.sleep(3.0)  # the scene fades in
+            shot = tmp_path / "studio.png"
+            page.screenshot(path=str(shot))
+            pixels = np.asarray(Image.open(shot).convert("RGB"))[:, :700]
+            assert len(np.unique(pixels.reshape(-1, 3), axis=0)) > 500, "the 3-D view looks empty"
+
+            # A viewer has no guidance controls; the token unlocks them.
+            assert page.get_by_role("slider").count() == 0
+            _input(page, "Control token").fill(TOKEN)
+            page.get_by_role("button", name="Unlock controls").click()
+            page.get_by_text("rho (m)").first.wait_for(timeout=30_000)
+
+            rho0 = httpx.get(f"{api}/api/guidance").json()["rho"]
+            slider = page.get_by_role("slider").first
+            slider.focus()
+            for _ in range(5):
+                page.keyboard.press("ArrowRight")
+            assert _poll(lambda: httpx.get(f"{api}/api/guidance").json()["rho"] > rho0 + 0.004), \
+                "moving the rho slider did not change the server's guidance"
+
+            text = "pour the bowl into the pan and keep away from the box"
+            box = _input(page, "Instruction")
+            box.fill(text)
+            box.press("Enter")
+            page.get_by_role("button", name="Parse and run").click()
+            page.get_by_text("targets bowl, pan").first.wait_for(timeout=60_000)
+            assert studio.state.plan is not None and "box" in studio.state.plan["obstacles"]
+            assert _poll(lambda: studio.state.loop.control_step > 0, 60), "the policy did not run after the plan"
+            page.screenshot(path=str(tmp_path / "studio_running.png"))
+        finally:
+            browser.close()
