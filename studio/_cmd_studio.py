@@ -64,7 +64,8 @@ COUNTER_JS = """
 """
 
 
-def measure_page_updates(url: str, studio: Any, seconds: float, *, warmup: float = 4.0) -> dict[str, Any]:
+def measure_page_updates(url: str, studio: Any, seconds: float, *, warmup: float = 4.0,
+                         viewport: tuple[int, int] = (1280, 800)) -> dict[str, Any]:
     """Open ``url`` in headless Chromium and count scene messages per second received by the page."""
     import time
 
@@ -73,10 +74,11 @@ def measure_page_updates(url: str, studio: Any, seconds: float, *, warmup: float
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
         try:
-            page = browser.new_page(viewport={"width": 1280, "height": 800})
+            page = browser.new_page(viewport={"width": viewport[0], "height": viewport[1]})
             page.add_init_script(COUNTER_JS)
             page.goto(url)
-            page.wait_for_function("window.__viserFrames > 10", timeout=60_000)
+            page.wait_for_function("[...window.__viserNodes].some((n) => n.startsWith('/side0/robot/'))",
+                                   timeout=120_000)
             studio.runner.start()
             time.sleep(warmup)
             f0, b0 = page.evaluate("[window.__viserFrames, window.__viserMessages]")
@@ -102,16 +104,17 @@ def _bench(args: argparse.Namespace) -> int:
         raise CliError(f"the benchmark needs Debian's Chromium at {CHROMIUM} (apt-get install chromium)")
     if args.seconds <= 0:
         raise CliError(f"--seconds must be positive, got {args.seconds}")
-    studio = Studio(args.task, port=free_port(), api_port=free_port(), teleop=False, scene_hz=args.scene_hz)
+    studio = Studio(args.task, port=free_port(), api_port=free_port(), teleop=False, scene_hz=args.scene_hz, quiet=True)
     try:
         studio.start_background()
-        result = measure_page_updates(studio.viewer_url, studio, args.seconds)
+        result = measure_page_updates(studio.viewer_url, studio, args.seconds, viewport=(args.width, args.height))
         result.update({
-            "task": args.task, "scene_hz_setting": args.scene_hz, "target_updates_per_s": 20,
+            "task": args.task, "viewport": [args.width, args.height], "target_updates_per_s": 20,
             "meets_target": result["page_updates_per_s"] >= 20,
             "policy": studio.state.source.label, "guidance": studio.state.guidance.to_dict(),
             "sides": 2, "denoising_animation": True, "machine": f"{platform.machine()}, {os.cpu_count()} CPUs",
             "real_time_factor": round(studio.runner.real_time_factor, 3),
+            "server_scene_hz_setting": args.scene_hz, "server_update_ms": round(studio.scene.update_ms, 2),
         })
     finally:
         studio.close()
@@ -134,5 +137,7 @@ def register(commands: Any, bench: Any) -> None:
     b.add_argument("--task", default="pour")
     b.add_argument("--seconds", type=float, default=20.0, help="measuring window (after a warm-up)")
     b.add_argument("--scene-hz", type=float, default=30.0, help="the studio's scene update rate")
+    b.add_argument("--width", type=int, default=1280, help="browser viewport width (px)")
+    b.add_argument("--height", type=int, default=800, help="browser viewport height (px)")
     add_json_flag(b)
     b.set_defaults(handler=_bench)

@@ -11,6 +11,7 @@ panel for token holders, and its simulation shown when the mode is "Collect".
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import socket
 import sys
@@ -29,6 +30,19 @@ def default_env_factory(*, n_points: int = 256, image_size: tuple[int, int] | No
     import sim
 
     return lambda task: sim.Env(task, n_points=n_points, image_size=image_size)
+
+
+def _leave_a_core_for_the_view() -> None:
+    """Inference gets all cores but one: torch's worker threads otherwise starve viser's sender
+    thread and the scene thread (measured on 2 cores: the page got ~5 updates/s)."""
+    import os
+
+    import torch
+
+    torch.set_num_threads(max(1, (os.cpu_count() or 2) - 1))
+    # Many threads share the GIL (inference, physics, scene, viser's sender, uvicorn): a short
+    # switch interval keeps torch's per-op GIL hand-offs from queueing behind 5 ms slices.
+    sys.setswitchinterval(0.0005)
 
 
 def _has(module: str) -> bool:
@@ -51,6 +65,7 @@ class Studio:
         policy_config: config of the untrained fallback policy (tests pass a tiny one).
         teleop: include the teleop modules when present.
         scene_hz: scene update rate (viser sends in 60 Hz windows; keep 20..60).
+        quiet: no HTTP access log (the benchmark's stdout holds one JSON document).
     """
 
     def __init__(
@@ -66,6 +81,7 @@ class Studio:
         teleop: bool = True,
         scene_hz: float = 30.0,
         demos_root: Path = DEMOS_ROOT,
+        quiet: bool = False,
     ) -> None:
         import viser
 
@@ -73,13 +89,15 @@ class Studio:
         from studio.scene import Scene
         from studio.state import Runner, StudioState
 
-        self.host, self.api_port = host, api_port
+        self.host, self.api_port, self.quiet = host, api_port, quiet
+        _leave_a_core_for_the_view()
         self.token = token or make_token()
         self.check_token = make_check_token(self.token)
         self.demos_root = Path(demos_root)
         self.state = StudioState(task, env_factory=env_factory or default_env_factory(), policy_config=policy_config)
         self.runner = Runner(self.state)
-        self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        with contextlib.redirect_stdout(sys.stderr):  # viser prints a banner; ours has the URLs to use
+            self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.viser_port = int(self.server.get_port())
         self.teleop = self._make_teleop(task) if teleop else None
         self.scene = Scene(self.server, self.state, self.runner, hz=scene_hz, teleop=self.teleop)
@@ -152,7 +170,8 @@ class Studio:
     def _uvicorn(self) -> Any:
         import uvicorn
 
-        config = uvicorn.Config(self.api, host=self.host, port=self.api_port, log_level="info")
+        config = uvicorn.Config(self.api, host=self.host, port=self.api_port,
+                                log_level="warning" if self.quiet else "info", access_log=not self.quiet)
         server = uvicorn.Server(config)
         return server
 
@@ -200,7 +219,8 @@ class Studio:
             self._http.should_exit = True
             if self._http_thread is not None:
                 self._http_thread.join(timeout=5)
-        self.server.stop()
+        with contextlib.redirect_stdout(sys.stderr):
+            self.server.stop()
 
 
 def free_port() -> int:

@@ -108,7 +108,7 @@ class _ClientPanel:
             c["speed"] = gui.add_dropdown("Speed", list(SPEEDS), initial_value="real time")
             c["mode"] = gui.add_dropdown("Mode", ("Deploy", "Collect"), initial_value=state.mode,
                                          hint="Collect: teleoperate and record demonstrations")
-        c["task"].on_update(self.guard(lambda e: state.set_task(c["task"].value)))
+        c["task"].on_update(self.guard(lambda e: self._on_task(c["task"].value)))
         c["run"].on_click(self.guard(self._on_run))
         c["speed"].on_update(self.guard(lambda e: setattr(runner, "speed", SPEEDS[c["speed"].value])))
         c["mode"].on_update(self.guard(self._on_mode))
@@ -127,8 +127,8 @@ class _ClientPanel:
             try:
                 from studio.teleop_panel import add_teleop_panel
 
-                with gui.add_folder("Teleop", expand_by_default=False):
-                    add_teleop_panel(gui, teleop)
+                add_teleop_panel(gui, teleop, allowed=lambda client: client is not None
+                                 and client.client_id == self.client.client_id and self.authorised)
             except ImportError:
                 pass
 
@@ -222,6 +222,13 @@ class _ClientPanel:
         elif action == "Reset":
             studio.runner.pause()
             studio.state.reset(int(self.controls["seed"].value))
+
+    def _on_task(self, task: str) -> None:
+        studio = self.owner.studio
+        studio.runner.pause()
+        studio.state.set_task(task)
+        if studio.teleop is not None:
+            studio.teleop.reset(task=task)
 
     def _on_mode(self, event: Any) -> None:
         studio = self.owner.studio

@@ -71,14 +71,16 @@ def _wxyz_from_matrix(m: np.ndarray) -> np.ndarray:
 class _SideNodes:
     """The scene nodes of one side."""
 
-    def __init__(self, server: Any, index: int, urdf: Any) -> None:
+    def __init__(self, server: Any, index: int, urdf: Any, *, root: str | None = None, offset_y: float | None = None,
+                 label: str | None = None, visible: bool = True) -> None:
         from viser.extras import ViserUrdf
 
         self.index = index
-        self.root = f"/side{index}"
+        self.root = root or f"/side{index}"
         self.server = server
         scene = server.scene
-        scene.add_frame(self.root, show_axes=False, position=(0.0, SIDE_OFFSET_Y[index], 0.0))
+        self.frame_node = scene.add_frame(self.root, show_axes=False, visible=visible,
+                                          position=(0.0, SIDE_OFFSET_Y[index] if offset_y is None else offset_y, 0.0))
         scene.add_box(f"{self.root}/table", color=TABLE_COLOUR, dimensions=(1.3, 1.5, 0.05),
                       position=(0.45, 0.0, -0.025), receive_shadow=True)
         self.robot = ViserUrdf(server, urdf, root_node_name=f"{self.root}/robot")
@@ -93,7 +95,7 @@ class _SideNodes:
         self.plan_line: Any = None
         self.plan_points: Any = None
         self.trail: Any = None
-        self.label = scene.add_label(f"{self.root}/label", SIDE_LABELS[index], position=(0.3, 0.0, 0.95),
+        self.label = scene.add_label(f"{self.root}/label", label or SIDE_LABELS[index], position=(0.3, 0.0, 0.95),
                                      font_screen_scale=1.0, anchor="bottom-center")
         self.frustum: Any = None
         self.cloud_highlight: set[str] = set()
@@ -140,6 +142,10 @@ class _SideNodes:
             size = 0.011 if name in self.cloud_highlight else 0.007
             if len(pts) == 0:
                 pts = np.zeros((1, 3), np.float32)
+            node = self.clouds.get(name)
+            if node is not None and node.points.shape == pts.shape and node.point_size == size:
+                node.points, node.visible = np.asarray(pts, np.float32), show
+                continue
             self.clouds[name] = scene.add_point_cloud(f"{self.root}/clouds/{name}", np.asarray(pts, np.float32),
                                                       colors=colour, point_size=size, point_shape="circle",
                                                       visible=show)
@@ -178,11 +184,16 @@ class _SideNodes:
         executed = np.zeros(len(seg), bool)
         executed[start:start + n_exec - 1] = True
         colours = np.where(executed[:, None, None], colour[None, None], faint[None, None]).repeat(2, axis=1)
-        self.plan_line = scene.add_line_segments(f"{self.root}/plan/line", seg.astype(np.float32), colours,
-                                                 thickness=4.0, thickness_units="screen")
         point_colours = np.tile(faint, (len(positions), 1))
         point_colours[start:start + n_exec] = colour
-        self.plan_points = scene.add_point_cloud(f"{self.root}/plan/points", positions.astype(np.float32),
+        seg, points = seg.astype(np.float32), positions.astype(np.float32)
+        if self.plan_line is not None and self.plan_line.points.shape == seg.shape:
+            self.plan_line.points, self.plan_line.colors = seg, colours  # update in place: smaller messages
+            self.plan_points.points, self.plan_points.colors = points, point_colours
+            return
+        self.plan_line = scene.add_line_segments(f"{self.root}/plan/line", seg, colours,
+                                                 thickness=4.0, thickness_units="screen")
+        self.plan_points = scene.add_point_cloud(f"{self.root}/plan/points", points,
                                                  colors=point_colours, point_size=0.014, point_shape="circle")
 
     def update_trail(self, trail: np.ndarray) -> None:
@@ -207,6 +218,7 @@ class Scene:
         self.show_camera = True
         self.scrub: int | None = None  # a fixed denoising step to show (presenter mode)
         self.updates = 0  # frames pushed (the page counts what it receives; see the benchmark)
+        self.update_ms = 0.0  # moving average of the time one update takes
         self.animation_fraction = 0.7  # of the interval until the next inference
         self.mode = "Deploy"
         self.recorder: Any = None
@@ -214,6 +226,13 @@ class Scene:
         server.scene.configure_default_lights(enabled=True, cast_shadow=False)  # shadows cost a lot in software WebGL
         urdf = panda_urdf()
         self.sides = [_SideNodes(server, i, urdf) for i in range(len(SIDE_LABELS))]
+        self.teleop_nodes: _SideNodes | None = None
+        self._teleop_frame: Any = None
+        self._teleop_shown: tuple | None = None
+        if teleop is not None:
+            self.teleop_nodes = _SideNodes(server, 0, urdf, root="/teleop", offset_y=0.0, label="COLLECT (teleop)",
+                                           visible=False)
+            teleop.add_listener(self._on_teleop_tick)
         self._version = -1
         self._frame_seq = -1
         self._inference_seq = -1
@@ -242,35 +261,74 @@ class Scene:
     def _run(self) -> None:
         next_t = time.perf_counter()
         while not self._stop.is_set():
+            t0 = time.perf_counter()
             try:
                 self.update()
             except Exception:  # never let the view thread die in front of an audience
                 import traceback
 
                 traceback.print_exc()
+            spent = time.perf_counter() - t0
+            self.update_ms = 0.9 * self.update_ms + 0.1 * spent * 1000
             next_t += self.period
             delay = next_t - time.perf_counter()
-            if delay < 0:
-                next_t = time.perf_counter()
-                delay = 0.0
+            if delay < 0.25 * self.period:  # behind: leave viser's sender room rather than starve it
+                next_t = time.perf_counter() + 0.25 * self.period
+                delay = 0.25 * self.period
             self._stop.wait(delay)
+
+    def _on_teleop_tick(self, message: dict) -> None:
+        """Teleop's loop thread, after each tick: snapshot its simulation (only while collecting)."""
+        if self.mode != "Collect":
+            return
+        from studio.state import SideFrame
+
+        env = self.teleop.env
+        robot = env.robot
+        objects = {}
+        for name, o in env.objects.items():
+            pos, quat = env.object_pose(name)
+            objects[name] = (o.spec, o.role, np.asarray(pos, np.float32),
+                             np.array([quat[3], quat[0], quat[1], quat[2]], np.float32))
+        self._teleop_frame = SideFrame(np.asarray(robot.joint_positions(), np.float32), objects, {},
+                                       np.asarray(message.get("ee_position", (0, 0, 0)), np.float32),
+                                       np.zeros((0, 3), np.float32))
+
+    def _update_teleop(self) -> None:
+        nodes, side = self.teleop_nodes, self._teleop_frame
+        if nodes is None or side is None:
+            return
+        key = tuple(sorted(side.objects))
+        if key != self._teleop_shown:
+            nodes.sync_objects(side)
+            self._teleop_shown = key
+        nodes.update_objects(side)
+        q = side.joints
+        nodes.robot.update_cfg(np.concatenate([q[:7], q[7:8]]))
+        msg = self.teleop.state_message()
+        nodes.label.text = (f"COLLECT (teleop) · {msg.get('task', '')} · episodes {msg.get('episodes', 0)}"
+                            f"/{msg.get('target_episodes', '')} · {'REC' if msg.get('recording') else 'not recording'}")
 
     def update(self) -> None:
         """Push one scene update from the latest frame."""
+        if self.mode == "Collect" and self.teleop_nodes is not None:
+            self._update_teleop()
+            self.updates += 1
+            return
         frame: Frame | None = self.state.frame
         if frame is None:
             return
         now = time.perf_counter()
-        with self.server.atomic():
-            if frame.version != self._version:
-                for nodes, side in zip(self.sides, frame.sides):
-                    nodes.sync_objects(side)
-                self._version = frame.version
-                self._frame_seq = -1
-            if frame.seq != self._frame_seq:
-                self._new_frame(frame, now)
-            self._interpolate_robot(frame, now)
-            self._animate(frame, now)
+        # No server.atomic(): holding it across a whole update blocks viser's sender thread.
+        if frame.version != self._version:
+            for nodes, side in zip(self.sides, frame.sides):
+                nodes.sync_objects(side)
+            self._version = frame.version
+            self._frame_seq = -1
+        if frame.seq != self._frame_seq:
+            self._new_frame(frame, now)
+        self._interpolate_robot(frame, now)
+        self._animate(frame, now)
         if self.recorder is not None:
             self.recorder.insert_sleep(self.period)
         self.updates += 1
@@ -346,8 +404,13 @@ class Scene:
         self._camera_version = None
 
     def set_mode(self, mode: str) -> None:
-        """"Deploy": the two sides; "Collect": the teleop simulation in place of the left side."""
+        """"Deploy": the two sides; "Collect": the teleop simulation in place of both."""
         self.mode = mode
+        collect = mode == "Collect" and self.teleop_nodes is not None
+        for nodes in self.sides:
+            nodes.frame_node.visible = not collect
+        if self.teleop_nodes is not None:
+            self.teleop_nodes.frame_node.visible = collect
         self.force_redraw()
 
     # ----- recording -----
