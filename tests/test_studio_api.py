@@ -231,3 +231,61 @@ def test_raw_websocket_gui_updates_without_the_token_change_nothing(studio) -> N
     intruders = [p for p in studio.panels.clients.values() if not p.authorised]
     assert all("g_rho" not in p.controls for p in intruders)
 
+
+
+def test_teleop_is_included_refuses_without_token_and_collect_mode_shows_its_arm() -> None:
+    import importlib.util
+
+    if importlib.util.find_spec("studio.teleop_ws") is None:
+        pytest.skip("the teleop modules are not there yet")
+    from starlette.websockets import WebSocketDisconnect
+
+    s = Studio("pour", port=free_port(), api_port=free_port(), token=TOKEN, teleop=True, policy_config=TINY,
+               env_factory=default_env_factory(n_points=64, image_size=(64, 64)), scene_hz=20, quiet=True)
+    try:
+        assert s.teleop is not None and "/ws/teleop" in {getattr(r, "path", "") for r in s.api.routes}
+        with TestClient(s.api) as client:
+            with pytest.raises(WebSocketDisconnect):
+                with client.websocket_connect("/ws/teleop") as ws:
+                    ws.receive_json()
+            with client.websocket_connect(f"/ws/teleop?token={TOKEN}") as ws:
+                assert ws.receive_json()["type"] == "state"
+        s.scene.set_mode("Collect")
+        assert _wait(lambda: s.scene._teleop_frame is not None, 10)
+        assert s.scene.teleop_nodes.frame_node.visible and not s.scene.sides[0].frame_node.visible
+        assert "COLLECT" in s.scene.teleop_nodes.label.text
+    finally:
+        s.close()
+
+
+def test_recording_plays_back_without_the_studio(studio, tmp_path) -> None:
+    studio.scene.start_recording()
+    n = studio.scene.updates
+    assert _wait(lambda: studio.scene.updates > n + 5, 20)
+    viser_file, html_file = studio.scene.stop_recording(tmp_path)
+    assert viser_file.suffix == ".viser" and viser_file.stat().st_size > 10_000  # meshes and clouds inside
+    html = html_file.read_text()
+    assert "__VISER_EMBED_DATA__" in html and len(html) > viser_file.stat().st_size
+
+
+def test_scene_edits_reach_both_sides_and_a_new_checkpoint_loads_without_restart(studio, tmp_path) -> None:
+    from policy import save_checkpoint
+
+    state = studio.state
+    name = state.add_obstacle("mug")
+    envs = state.loop.envs
+    assert all(name in env.objects and env.objects[name].role == "obstacle" for env in envs)
+    pos = envs[0].object_position(name)
+    assert abs(envs[1].object_position(name) - pos).max() < 1e-6
+    state.move_object(name, pos + [0.0, 0.05, 0.0])
+    assert abs(envs[1].object_position(name)[1] - (pos[1] + 0.05)) < 1e-6
+    distractor = state.add_distractor()
+    assert all(env.objects[distractor].role == "distractor" for env in envs)
+    state.set_camera("shifted" if "shifted" in __import__("sim").VIEWS else "front")
+    with pytest.raises(ValueError, match="unknown obstacle"):
+        state.add_obstacle("dragon")
+    save_checkpoint(state.loop.model, tmp_path / "ckpt")
+    state.load_checkpoint(tmp_path / "ckpt")
+    assert not state.source.untrained and state.loop.control_step == 0
+    state.step_once()
+    assert state.loop.n_inferences == 1
