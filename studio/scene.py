@@ -96,7 +96,7 @@ class _SideNodes:
         self.plan_points: Any = None
         self.trail: Any = None
         self.label = scene.add_label(f"{self.root}/label", label or SIDE_LABELS[index], position=(0.3, 0.0, 0.95),
-                                     font_screen_scale=1.0, anchor="bottom-center")
+                                     font_screen_scale=1.25, anchor="bottom-center")
         self.frustum: Any = None
         self.cloud_highlight: set[str] = set()
         self._last_trail_len = -1
@@ -249,8 +249,8 @@ class Scene:
 
     @staticmethod
     def _on_connect(client: Any) -> None:
-        client.camera.position = (2.2, 0.5, 1.3)  # in front of both workcells, left of the panels
-        client.camera.look_at = (0.3, 0.5, 0.1)
+        client.camera.position = (2.45, 0.62, 1.4)  # in front of both workcells, left of the panels
+        client.camera.look_at = (0.3, 0.62, 0.1)
         client.camera.up_direction = (0.0, 0.0, 1.0)
 
     def close(self) -> None:

@@ -62,9 +62,9 @@ def test_studio_in_chromium(studio, tmp_path) -> None:
             page.wait_for_function("[...window.__viserNodes].some((n) => n.startsWith('/side0/robot/'))",
                                    timeout=90_000)
             page.get_by_text("UNTRAINED POLICY").first.wait_for(timeout=30_000)
-            toast = page.get_by_text("Software WebGL rendering detected")  # the browser's, not ours
-            if toast.count():
-                page.keyboard.press("Escape")
+            close = page.locator(".mantine-Notification-closeButton")  # viser's software-WebGL notice
+            if close.count():
+                close.first.click()
             time.sleep(3.0)  # the scene fades in
             shot = tmp_path / "studio.png"
             page.screenshot(path=str(shot))
@@ -78,10 +78,14 @@ def test_studio_in_chromium(studio, tmp_path) -> None:
             page.get_by_text("rho (m)").first.wait_for(timeout=30_000)
 
             rho0 = httpx.get(f"{api}/api/guidance").json()["rho"]
-            slider = page.get_by_role("slider").first
-            slider.focus()
-            for _ in range(5):
-                page.keyboard.press("ArrowRight")
+            thumb = page.get_by_role("slider").first  # rho: the first slider of the panels
+            thumb.scroll_into_view_if_needed()
+            box = thumb.bounding_box()
+            x, y = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+            page.mouse.move(x, y)
+            page.mouse.down()
+            page.mouse.move(x + 25, y, steps=5)  # drag right
+            page.mouse.up()
             assert _poll(lambda: httpx.get(f"{api}/api/guidance").json()["rho"] > rho0 + 0.004), \
                 "moving the rho slider did not change the server's guidance"
 
