@@ -99,7 +99,7 @@ def bench_guidance(
     model: DiffusionPolicyModel | None = None,
     checkpoint: str | Path | None = None,
     train_steps: int = 3000,
-    rho_grid: tuple[float, ...] = (0.001, 0.003, 0.01, 0.03, 0.1, 0.3),
+    rho_grid: tuple[float, ...] = (0.001, 0.003, 0.01, 0.03, 0.1, 0.3, 1.0, 3.0, 10.0),
     n_calibration: int = 50,
     n_samples: int = 100,
     threads: int = 2,

@@ -59,13 +59,14 @@ class GuidanceParams:
     # Which trajectory the cost is evaluated on: none, the noisy A_k, or the clean A_0|k.
     mode: str = "clean"
     # Guidance scale in metres (world-frame displacement per unit gradient per step).
-    rho: float = 0.02
+    # Default: the best DDIM-16 clean/cheap value on the controlled problem (docs/policy.md).
+    rho: float = 0.01
     # Safety distance in metres: waypoints closer than this to C_ob are pushed away.
     q_star: float = 0.10
     # Measure distances in the table plane only (x, y), as in the paper's real-robot runs.
     xy_only: bool = False
     # "exact": autograd through the network; "cheap": skip the network's Jacobian.
-    grad: str = "exact"
+    grad: str = "cheap"
     # Sampler used at inference, and its number of denoising steps.
     scheduler: str = "ddim"
     steps: int = 16
