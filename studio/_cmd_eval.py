@@ -1,0 +1,165 @@
+"""`lan-o3dp eval success|avoidance`: a checkpoint's success rate, and its obstacle
+avoidance per guidance mode, in the simulated workcell (see studio/evaluation.py)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+from studio.cli import CliError, add_json_flag, emit
+
+MODES = ("none", "noisy", "clean")
+
+
+def _checkpoint(args: argparse.Namespace) -> str:
+    from studio.evaluation import default_checkpoint
+
+    if args.checkpoint:
+        return args.checkpoint
+    path = default_checkpoint(args.task)
+    if path is None:
+        raise CliError(f"no checkpoint ships for task {args.task!r}; pass --checkpoint RUN_DIR/checkpoint (from lan-o3dp train)")
+    return str(path)
+
+
+def _check(args: argparse.Namespace) -> str:
+    from policy import CheckpointError, read_checkpoint_config
+    from sim.tasks import task_names
+
+    if args.task not in task_names():
+        raise CliError(f"unknown task {args.task!r}; tasks: {', '.join(task_names())}")
+    if args.episodes < 1:
+        raise CliError(f"--episodes must be at least 1, got {args.episodes}")
+    ckpt = _checkpoint(args)
+    try:
+        meta = read_checkpoint_config(ckpt)
+    except CheckpointError as exc:
+        raise CliError(str(exc)) from None
+    trained = meta.get("config", {}).get("task")
+    if trained and trained != args.task:
+        raise CliError(f"checkpoint {ckpt} was trained on task {trained!r}, not {args.task!r}")
+    return ckpt
+
+
+def _seeds(args: argparse.Namespace) -> range:
+    return range(args.seed, args.seed + args.episodes)
+
+
+def _success(args: argparse.Namespace) -> int:
+    from studio.evaluation import EvalSpec, success_report
+
+    spec = EvalSpec(task=args.task, checkpoint=_check(args), camera=args.camera, perturb=args.perturb)
+    t0 = time.perf_counter()
+    doc = success_report(spec, _seeds(args), workers=args.workers)
+    doc["seconds"] = round(time.perf_counter() - t0, 1)
+    emit(args, doc, f"{args.task}: success {doc['success_rate']:.0%} over {doc['episodes']} episodes (seeds {args.seed}..{args.seed + args.episodes - 1})")
+    return 0
+
+
+def _parse_at(text: str | None) -> tuple[float, float] | None:
+    if text is None:
+        return None
+    try:
+        x, y = (float(v) for v in text.split(","))
+    except ValueError:
+        raise CliError(f"--at must be x,y in metres (e.g. 0.5,0.0), got {text!r}") from None
+    return (x, y)
+
+
+def _per_mode(values: str | None, modes: list[str], name: str) -> list[float | None]:
+    """'0.05' (all modes) or 'noisy=0.1,clean=0.02' -> one value per mode (None = default)."""
+    if values is None:
+        return [None] * len(modes)
+    if "=" not in values:
+        try:
+            v = float(values)
+        except ValueError:
+            raise CliError(f"--{name} must be a number or mode=value pairs, got {values!r}") from None
+        return [v] * len(modes)
+    table = {}
+    for pair in values.split(","):
+        mode, _, v = pair.partition("=")
+        if mode not in modes:
+            raise CliError(f"--{name}: {mode!r} is not one of the evaluated modes ({', '.join(modes)})")
+        try:
+            table[mode] = float(v)
+        except ValueError:
+            raise CliError(f"--{name}: {pair!r} needs a number after '='") from None
+    return [table.get(m) for m in modes]
+
+
+def _avoidance(args: argparse.Namespace) -> int:
+    from policy import GuidanceParams
+    from sim import ObstacleRequest
+    from studio.evaluation import EvalSpec, avoidance_report
+
+    ckpt = _check(args)
+    modes = [m.strip() for m in args.modes.split(",") if m.strip()]
+    bad = [m for m in modes if m not in MODES]
+    if bad or not modes:
+        raise CliError(f"--modes takes {', '.join(MODES)} (comma-separated), got {args.modes!r}")
+    at = _parse_at(args.at)
+    try:
+        ObstacleRequest.parse(args.obstacle, at)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    rhos = _per_mode(args.rho, modes, "rho")
+    common = {k: v for k, v in {
+        "q_star": args.q_star, "steps": args.steps, "scheduler": args.scheduler, "grad": args.grad,
+        "clip": args.clip, "window": args.window, "xy_only": True if args.xy_only else None,
+        "last_step": False if args.no_last_step else None,
+    }.items() if v is not None}
+    guidance = []
+    for mode, rho in zip(modes, rhos):
+        g = dict(common, **({"rho": rho} if rho is not None else {}))
+        try:
+            GuidanceParams(mode=mode, **g)  # validate with the schema's own messages
+        except (TypeError, ValueError) as exc:
+            raise CliError(f"guidance for mode {mode}: {exc}") from None
+        guidance.append(g)
+    spec = EvalSpec(task=args.task, checkpoint=ckpt, camera=args.camera, obstacle=args.obstacle, at=at,
+                    modes=tuple(modes), guidance=tuple(guidance))
+    t0 = time.perf_counter()
+    doc = avoidance_report(spec, _seeds(args), workers=args.workers)
+    doc["seconds"] = round(time.perf_counter() - t0, 1)
+    lines = [f"{r['mode']:<6} success {r['success']:.0%}  collision-free {r['collision_free']:.0%}  both {r['success_and_collision_free']:.0%}" for r in doc["results"]]
+    emit(args, doc, "\n".join(lines))
+    return 0
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--task", required=True)
+    p.add_argument("--checkpoint", default=None, help="checkpoint folder (default: the task's shipped one)")
+    p.add_argument("--episodes", type=int, default=20)
+    p.add_argument("--seed", type=int, default=0, help="first evaluation seed (demos use 1000+, calibration 500+)")
+    p.add_argument("--camera", default="front", help="camera view (front, front_left, front_right, overhead)")
+    p.add_argument("--workers", type=int, default=1, help="worker processes")
+    add_json_flag(p)
+
+
+def register(commands, bench) -> None:
+    ev = commands.add_parser("eval", help="evaluate a checkpoint: success rate, obstacle avoidance")
+    sub = ev.add_subparsers(dest="eval_command", metavar="WHAT")
+    ev.set_defaults(handler=lambda a: ev.print_help() or 0)
+
+    s = sub.add_parser("success", help="success rate over seeded episodes")
+    _common(s)
+    s.add_argument("--perturb", choices=["clutter", "similar", "instance"], default=None)
+    s.set_defaults(handler=_success)
+
+    a = sub.add_parser("avoidance", help="success and collisions per guidance mode, with an obstacle")
+    _common(a)
+    a.add_argument("--obstacle", required=True, help="a category (bottle, box, kettle, phone, laptop, ...) or an .obj/.stl path")
+    a.add_argument("--at", default=None, help="x,y of the obstacle (default: the workcell's placement rule)")
+    a.add_argument("--modes", default="none,noisy,clean")
+    a.add_argument("--rho", default=None, help="metres: one value, or per mode as noisy=0.1,clean=0.02 (default: the checkpoint's)")
+    a.add_argument("--q-star", type=float, default=None, help="safety distance Q*, metres")
+    a.add_argument("--steps", type=int, default=None, help="denoising steps")
+    a.add_argument("--scheduler", choices=["ddpm", "ddim"], default=None)
+    a.add_argument("--grad", choices=["exact", "cheap"], default=None)
+    a.add_argument("--clip", type=float, default=None, help="per-waypoint gradient norm clip")
+    a.add_argument("--window", type=int, default=None, help="guide only the last S steps")
+    a.add_argument("--xy-only", action="store_true", help="distances in x, y only (the paper's real-robot runs)")
+    a.add_argument("--no-last-step", action="store_true", help="no guidance on the final step (ablation)")
+    a.set_defaults(handler=_avoidance)

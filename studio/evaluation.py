@@ -1,0 +1,124 @@
+"""Evaluation: success rates and obstacle avoidance of a checkpoint in the workcell.
+
+Both run the one closed loop (:class:`studio.rollout.ClosedLoop`). ``avoidance`` runs every
+mode as one side of the same batched inference, so the modes meet the same scene and
+share the initial noise and every z: what differs is the guidance alone. Each mode uses
+its own rho (the comparison is fair only at each mode's best rho, calibrated on seeds
+disjoint from the evaluation seeds). Episodes can be spread over worker processes; seeds
+are fixed and recorded.
+
+Seed ranges by convention: demonstrations are collected from seed 1000, calibration uses
+seeds 500-999, evaluation starts at 0.
+"""
+
+from __future__ import annotations
+
+import math
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+EVAL_SEED = 0
+CALIBRATION_SEED = 500
+
+
+@dataclass(frozen=True)
+class EvalSpec:
+    """Everything one worker needs to run a chunk of episodes (picklable)."""
+
+    task: str
+    checkpoint: str
+    camera: str = "front"
+    perturb: str | None = None
+    obstacle: str | None = None
+    at: tuple[float, float] | None = None
+    modes: tuple[str, ...] = ("none",)
+    guidance: tuple[dict[str, Any], ...] = ({},)  # per mode, GuidanceParams overrides
+    max_steps: int | None = None
+
+
+def _episode_chunk(spec: EvalSpec, seeds: Sequence[int]) -> list[list[dict[str, Any]]]:
+    """Run ``seeds``; per seed, one record per mode."""
+    import torch
+
+    from policy import load_model
+    from sim import Env, ObstacleRequest
+    from studio.rollout import ClosedLoop
+
+    torch.set_num_threads(1)
+    model = load_model(spec.checkpoint)
+    base = model.config.guidance
+    params = [base.replace(mode=m, **g) for m, g in zip(spec.modes, spec.guidance)]
+    needs_scene = model.config.obs_type == "scene"
+    envs = [Env(spec.task, camera=spec.camera, n_points=model.config.n_points, scene_cloud=needs_scene) for _ in spec.modes]
+    loop = ClosedLoop(model, envs, guidance=params, record_history=False)
+    obstacles = [ObstacleRequest.parse(spec.obstacle, spec.at)] if spec.obstacle else []
+    limit = spec.max_steps or envs[0].max_steps
+    out = []
+    for seed in seeds:
+        loop.reset(seed, obstacles=obstacles, perturb=spec.perturb, noise_seed=seed)
+        figures = loop.run(limit)
+        out.append([
+            {"seed": int(seed), "mode": m, "success": bool(f.success), "steps": f.step,
+             "collision_steps": f.collisions, "collision_free": f.collisions == 0,
+             "min_clearance": None if not math.isfinite(f.min_clearance) else round(f.min_clearance, 4),
+             "reason": f.reason}
+            for m, f in zip(spec.modes, figures)
+        ])
+    for env in envs:
+        env.close()
+    return out
+
+
+def run_episodes(spec: EvalSpec, seeds: Sequence[int], *, workers: int = 1) -> list[list[dict[str, Any]]]:
+    """Per seed (in order), the per-mode records; ``workers`` > 1 spreads seeds over processes."""
+    seeds = list(seeds)
+    if workers <= 1 or len(seeds) <= 1:
+        return _episode_chunk(spec, seeds)
+    chunks = [seeds[i::workers] for i in range(workers)]
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        parts = list(pool.map(_episode_chunk, [spec] * workers, chunks))
+    by_seed = {recs[0]["seed"]: recs for part in parts for recs in part}
+    return [by_seed[s] for s in seeds]
+
+
+def success_report(spec: EvalSpec, seeds: Sequence[int], *, workers: int = 1) -> dict[str, Any]:
+    records = [r[0] for r in run_episodes(spec, seeds, workers=workers)]
+    return {
+        "task": spec.task,
+        "checkpoint": spec.checkpoint,
+        "camera": spec.camera,
+        "perturb": spec.perturb,
+        "episodes": len(records),
+        "success_rate": sum(r["success"] for r in records) / max(len(records), 1),
+        "per_episode": records,
+    }
+
+
+def avoidance_report(spec: EvalSpec, seeds: Sequence[int], *, workers: int = 1) -> dict[str, Any]:
+    per_seed = run_episodes(spec, seeds, workers=workers)
+    results = []
+    for i, mode in enumerate(spec.modes):
+        recs = [r[i] for r in per_seed]
+        n = max(len(recs), 1)
+        results.append({
+            "mode": mode,
+            "guidance": spec.guidance[i],
+            "episodes": len(recs),
+            "success": sum(r["success"] for r in recs) / n,
+            "collision_free": sum(r["collision_free"] for r in recs) / n,
+            "success_and_collision_free": sum(r["success"] and r["collision_free"] for r in recs) / n,
+        })
+    return {"task": spec.task, "checkpoint": spec.checkpoint, "obstacle": spec.obstacle, "at": spec.at,
+            "seeds": [int(s) for s in seeds], "results": results, "per_episode": per_seed}
+
+
+def default_checkpoint(task: str) -> Path | None:
+    """The shipped checkpoint of ``task`` from the skill registry (None when none ships)."""
+    from studio.skills import SKILLS
+
+    for skill in SKILLS.values():
+        if skill.task == task and skill.checkpoint is not None:
+            return skill.checkpoint
+    return None

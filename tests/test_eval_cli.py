@@ -1,0 +1,83 @@
+"""`lan-o3dp eval success|avoidance`: the JSON contract, per-mode rows, and clear errors.
+
+The checkpoint is an untrained model whose normalisers are fitted to two scripted
+reach_target episodes: it exercises the real closed loop (simulator, clouds, batched
+guided sampling) in seconds; the success figures themselves are the experiments' job.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import policy
+import sim
+from policy.train import build_model
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory) -> str:
+    env = sim.Env("reach_target", n_points=64)
+    episodes = []
+    for seed in (1000, 1001):
+        obs = env.reset(seed)
+        expert = env.make_expert()
+        rows = {"point_cloud": [], "state": [], "action": []}
+        while (a := expert.act(obs)) is not None:
+            rows["point_cloud"].append(obs.points)
+            rows["state"].append(obs.state)
+            rows["action"].append(a)
+            obs, info = env.step(a)
+        episodes.append({k: np.asarray(v, np.float32) for k, v in rows.items()})
+    config = policy.PolicyConfig(unet_preset="micro", n_points=64, task="reach_target")
+    model = build_model(episodes, config)
+    return str(policy.save_checkpoint(model, tmp_path_factory.mktemp("ckpt") / "checkpoint"))
+
+
+def run(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "studio", "eval", *args], capture_output=True, text=True, timeout=600)
+
+
+def test_eval_success_reports_every_seeded_episode(checkpoint):
+    out = run("success", "--task", "reach_target", "--checkpoint", checkpoint, "--episodes", "2", "--seed", "7", "--json")
+    assert out.returncode == 0, out.stderr[-2000:]
+    doc = json.loads(out.stdout)
+    assert doc["task"] == "reach_target" and doc["episodes"] == 2
+    assert [e["seed"] for e in doc["per_episode"]] == [7, 8]
+    assert 0.0 <= doc["success_rate"] <= 1.0
+    assert doc["success_rate"] == np.mean([e["success"] for e in doc["per_episode"]])
+
+
+def test_eval_avoidance_gives_one_row_per_mode_on_the_same_scene(checkpoint):
+    out = run("avoidance", "--task", "reach_target", "--checkpoint", checkpoint, "--obstacle", "box",
+              "--at", "0.5,0.1", "--episodes", "1", "--modes", "none,clean", "--rho", "clean=0.03", "--json")
+    assert out.returncode == 0, out.stderr[-2000:]
+    doc = json.loads(out.stdout)
+    assert doc["obstacle"] == "box" and [r["mode"] for r in doc["results"]] == ["none", "clean"]
+    assert doc["results"][1]["guidance"] == {"rho": 0.03}
+    for r in doc["results"]:
+        assert set(r) >= {"episodes", "success", "collision_free", "success_and_collision_free"}
+        assert r["success_and_collision_free"] <= min(r["success"], r["collision_free"])
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (("success", "--task", "reach_target", "--checkpoint", "/nonexistent", "--json"), "/nonexistent"),
+        (("avoidance", "--task", "reach_target", "--obstacle", "bucket", "--json"), "unknown obstacle 'bucket'"),
+        (("avoidance", "--task", "reach_target", "--obstacle", "box", "--modes", "none,fancy", "--json"), "--modes takes"),
+        (("avoidance", "--task", "reach_target", "--obstacle", "box", "--at", "half", "--json"), "--at must be x,y"),
+        (("avoidance", "--task", "pour", "--obstacle", "box", "--json"), "trained on task 'reach_target'"),
+        (("avoidance", "--task", "reach_target", "--obstacle", "box", "--rho", "clean=-1", "--json"), "rho"),
+    ],
+)
+def test_eval_bad_input_is_a_clear_error(checkpoint, args, message):
+    if "--checkpoint" not in args:
+        args = (*args, "--checkpoint", checkpoint)
+    out = run(*args)
+    assert out.returncode == 2, out.stderr[-2000:]
+    assert message in json.loads(out.stdout)["error"]
