@@ -284,3 +284,28 @@ def test_train_rejects_episodes_with_wrong_shapes(tmp_path: Path) -> None:
     eps[0]["state"] = eps[0]["state"][:, :7]
     with pytest.raises(ValueError, match="episode 0 'state' must have shape"):
         train(eps, small_config(), tmp_path, epochs=1, progress=False)
+
+
+def test_hinge_gradient_is_unit_inside_q_star_zero_outside_and_flat_in_z_when_xy_only() -> None:
+    from policy.guidance import clip_per_waypoint, hinge_cost_grad
+
+    pos = torch.tensor([[[0.03, 0.0, 0.04], [0.5, 0.0, 0.0]]])  # one waypoint inside Q* = 0.1, one far
+    c_ob = torch.zeros(1, 3)
+    g = hinge_cost_grad(pos, c_ob, torch.tensor([0.1]), torch.tensor([False]))
+    assert torch.allclose(g[0, 0].norm(), torch.tensor(1.0)) and torch.equal(g[0, 1], torch.zeros(3))
+    assert torch.allclose(g[0, 0], -pos[0, 0] / pos[0, 0].norm())  # descent moves away from C_ob
+    g_xy = hinge_cost_grad(pos, c_ob, torch.tensor([0.1]), torch.tensor([True]))
+    assert g_xy[0, 0, 2] == 0 and torch.allclose(g_xy[0, 0, :2], torch.tensor([-1.0, 0.0]))
+    clipped = clip_per_waypoint(torch.tensor([[[3.0, 4.0], [0.3, 0.4]]]), torch.tensor([1.0]))
+    assert torch.allclose(clipped.norm(dim=-1), torch.tensor([[1.0, 0.5]]))
+
+
+def test_guidance_window_limits_which_steps_move_the_sample() -> None:
+    eps = make_episodes()
+    model = build_model(eps, small_config()).eval()
+    g = GuidanceParams(mode="clean", grad="cheap", rho=0.01, q_star=10.0, steps=8, window=2)
+    res = model.sample(obs_batch(eps, 2), guidance=[g, None], c_ob=np.zeros(3), seed=2, return_history=True)
+    assert res.history.guided[:, 0].tolist() == [False] * 6 + [True, True]
+    # Until the window opens the guided member's trajectory equals the unguided one.
+    assert np.allclose(res.history.a_k[6, 0], res.history.a_k[6, 1], atol=1e-5)
+    assert not np.allclose(res.actions[0], res.actions[1], atol=1e-3)
