@@ -91,7 +91,8 @@ class _SideNodes:
         self.q_sphere = scene.add_icosphere(f"{self.root}/q_star", radius=1.0, color=(255, 60, 60), opacity=0.18,
                                             visible=False, cast_shadow=False)
         self.q_cyl = scene.add_cylinder(f"{self.root}/q_star_xy", radius=1.0, height=0.8, color=(255, 60, 60),
-                                        opacity=0.15, visible=False, cast_shadow=False)
+                                        opacity=0.15, visible=False, cast_shadow=False)  # viser's cylinders stand along z
+        self._q_star = -1.0
         self.plan_line: Any = None
         self.plan_points: Any = None
         self.trail: Any = None
@@ -163,15 +164,24 @@ class _SideNodes:
     # ----- guidance and plan -----
     def update_guidance(self, c_ob: np.ndarray | None, params: Any, show: bool) -> None:
         visible = c_ob is not None and show
+        q = max(float(params.q_star), 1e-3)
+        if q != self._q_star:  # rebuild at the new radius (scaling a unit sphere did not show in Chromium)
+            self._q_star = q
+            scene = self.server.scene
+            self.q_sphere.remove()
+            self.q_cyl.remove()
+            self.q_sphere = scene.add_icosphere(f"{self.root}/q_star", radius=q, color=(255, 70, 70), opacity=0.3,
+                                                visible=False, cast_shadow=False, receive_shadow=False)
+            self.q_cyl = scene.add_cylinder(f"{self.root}/q_star_xy", radius=q, height=0.8, color=(255, 70, 70),
+                                            opacity=0.25, visible=False, cast_shadow=False, receive_shadow=False)  # viser's cylinders stand along z
         self.c_ob.visible = visible
         self.q_sphere.visible = visible and not params.xy_only and params.active
         self.q_cyl.visible = visible and params.xy_only and params.active
         if c_ob is None:
             return
         self.c_ob.position = c_ob
-        q = max(float(params.q_star), 1e-3)
-        self.q_sphere.position, self.q_sphere.scale = c_ob, (q, q, q)
-        self.q_cyl.position, self.q_cyl.scale = (c_ob[0], c_ob[1], 0.4), (q, q, 1.0)
+        self.q_sphere.position = c_ob
+        self.q_cyl.position = (c_ob[0], c_ob[1], 0.4)
 
     def update_plan(self, positions: np.ndarray, start: int, n_exec: int, sharpness: float) -> None:
         """Draw one trajectory ``positions (Ta, 3)``: executed steps bold, the rest faint."""
