@@ -289,3 +289,16 @@ def test_scene_edits_reach_both_sides_and_a_new_checkpoint_loads_without_restart
     assert not state.source.untrained and state.loop.control_step == 0
     state.step_once()
     assert state.loop.n_inferences == 1
+
+
+def test_uvicorn_access_log_never_prints_the_token(studio, capfd) -> None:
+    import httpx
+
+    if studio._http is None:
+        studio.start_background()
+    r = httpx.get(f"{studio.api_url}/api/health?token={TOKEN}&x=1")
+    assert r.status_code == 200
+    time.sleep(0.5)
+    out, err = capfd.readouterr()
+    assert "/api/health?token=REDACTED&x=1" in out + err, "the access log line is missing"
+    assert TOKEN not in out + err
