@@ -11,6 +11,7 @@ Works on arrays and tensors only (no simulator, no store files). Public API:
 - :class:`OnnxDenoiser`: the faster CPU inference backend (ONNX Runtime).
 """
 
+from .backends import BACKENDS, OnnxDenoiser, make_denoiser
 from .checkpoint import CheckpointError, load_model, load_policy, read_checkpoint_config, save_checkpoint
 from .config import GUIDANCE_MODES, UNET_PRESETS, GuidanceParams, PolicyConfig
 from .dataset import WindowSampler
@@ -31,6 +32,9 @@ from .train import build_model, train
 
 __all__ = [
     "ACTION",
+    "BACKENDS",
+    "OnnxDenoiser",
+    "make_denoiser",
     "CheckpointError",
     "DiffusionPolicyModel",
     "GUIDANCE_MODES",
