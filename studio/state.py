@@ -377,20 +377,6 @@ class StudioState:
             }
 
 
-def _lower_priority(nice: int = 10) -> None:
-    """Give this thread (inference and physics) a lower CPU priority than the view's threads.
-
-    Measured on 2 shared cores: with the default U-Net inferring, viser's sender got ~2
-    frames/s out; the rollout itself only needs simulated time, so it is the one to wait.
-    """
-    import os
-
-    try:
-        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
-    except (AttributeError, OSError, PermissionError):  # not Linux, or not allowed: run as is
-        pass
-
-
 class Runner:
     """Steps a :class:`StudioState` in a background thread: start, pause, single step, speed.
 
@@ -430,7 +416,6 @@ class Runner:
         self._thread.join(timeout=5)
 
     def _run(self) -> None:
-        _lower_priority()
         while not self._stop.is_set():
             if not self.running and self._pending_steps == 0:
                 self._wake.wait(0.1)
