@@ -79,13 +79,14 @@ def measure_page_updates(url: str, studio: Any, seconds: float, *, warmup: float
             page.goto(url)
             page.wait_for_function("[...window.__viserNodes].some((n) => n.startsWith('/side0/robot/'))",
                                    timeout=120_000)
+            studio.runner.auto_reset = True  # a finished episode moves on to the next seed
             studio.runner.start()
             time.sleep(warmup)
             f0, b0 = page.evaluate("[window.__viserFrames, window.__viserMessages]")
-            i0, s0, t0 = studio.state.loop.n_inferences, studio.state.loop.control_step, time.perf_counter()
+            i0, s0, t0 = studio.state.loop.n_inferences, studio.state.control_steps_total, time.perf_counter()
             time.sleep(seconds)
             f1, b1 = page.evaluate("[window.__viserFrames, window.__viserMessages]")
-            i1, s1, t1 = studio.state.loop.n_inferences, studio.state.loop.control_step, time.perf_counter()
+            i1, s1, t1 = studio.state.loop.n_inferences, studio.state.control_steps_total, time.perf_counter()
         finally:
             browser.close()
     wall = t1 - t0

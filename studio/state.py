@@ -146,6 +146,7 @@ class StudioState:
         self.guidance_version = 0
         self.listeners: list[Callable[[str], None]] = []
         self.frame: Frame | None = None
+        self.control_steps_total = 0  # over all episodes since start
         self._frame_seq = 0
         self._inference_seq = 0
         self._build(task)
@@ -345,6 +346,7 @@ class StudioState:
         with self.lock:
             inferred = self.loop.needs_inference
             infos = self.loop.step()
+            self.control_steps_total += 1
             for trace, side in zip(self.traces, self.loop.sides):
                 c = side.figures.clearance
                 trace.steps.append(side.figures.step)
@@ -388,6 +390,7 @@ class Runner:
     def __init__(self, state: StudioState) -> None:
         self.state = state
         self.running = False
+        self.auto_reset = False  # when both sides are done: next seed, keep running (demos, benchmark)
         self.speed = 1.0
         self.real_time_factor = 0.0
         self.error: str | None = None
@@ -424,7 +427,10 @@ class Runner:
             if self._pending_steps:
                 self._pending_steps -= 1
             if self.state.loop.done:
-                self.running = False
+                if self.auto_reset and self.running:
+                    self.state.reset(self.state.seed + 1)
+                else:
+                    self.running = False
                 continue
             t0 = time.perf_counter()
             try:
