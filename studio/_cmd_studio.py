@@ -41,11 +41,12 @@ CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networki
                  "--disable-sync", "--no-first-run", "--disable-quic"]
 
 # Counts, in the page, the message batches viser's websocket worker hands to the client:
-# every batch that holds at least one non-GUI (scene) message is one scene update received.
+# every batch that holds at least one non-GUI (scene) message is one scene update received;
+# batches that move the robots' links are counted apart (a reset re-sends meshes in several batches).
 COUNTER_JS = """
 (() => {
   window.__viserFrames = 0; window.__viserBatches = 0; window.__viserMessages = 0;
-  window.__viserNodes = new Set();
+  window.__viserNodes = new Set(); window.__viserRobotFrames = 0;
   const Native = window.Worker;
   window.Worker = function(url, options) {
     const worker = new Native(url, options);
@@ -54,7 +55,14 @@ COUNTER_JS = """
       if (!data || data.type !== 'message_batch') return;
       window.__viserBatches += 1;
       window.__viserMessages += data.messages.length;
-      for (const m of data.messages) if (m.name) window.__viserNodes.add(String(m.name));
+      let robot = false;
+      for (const m of data.messages) {
+        if (!m.name) continue;
+        const name = String(m.name);
+        window.__viserNodes.add(name);
+        if (name.includes('/robot/')) robot = true;
+      }
+      if (robot) window.__viserRobotFrames += 1;
       if (data.messages.some((m) => !String(m.type).startsWith('Gui'))) window.__viserFrames += 1;
     });
     return worker;
@@ -82,17 +90,21 @@ def measure_page_updates(url: str, studio: Any, seconds: float, *, warmup: float
             studio.runner.auto_reset = True  # a finished episode moves on to the next seed
             studio.runner.start()
             time.sleep(warmup)
-            f0, b0 = page.evaluate("[window.__viserFrames, window.__viserMessages]")
+            f0, b0, r0 = page.evaluate("[window.__viserFrames, window.__viserMessages, window.__viserRobotFrames]")
             i0, s0, t0 = studio.state.loop.n_inferences, studio.state.control_steps_total, time.perf_counter()
+            e0 = studio.state.seed
             time.sleep(seconds)
-            f1, b1 = page.evaluate("[window.__viserFrames, window.__viserMessages]")
+            f1, b1, r1 = page.evaluate("[window.__viserFrames, window.__viserMessages, window.__viserRobotFrames]")
             i1, s1, t1 = studio.state.loop.n_inferences, studio.state.control_steps_total, time.perf_counter()
+            e1 = studio.state.seed
         finally:
             browser.close()
     wall = t1 - t0
-    return {"page_updates_per_s": round((f1 - f0) / wall, 2), "page_messages_per_s": round((b1 - b0) / wall, 1),
+    return {"page_updates_per_s": round((f1 - f0) / wall, 2),
+            "page_robot_pose_updates_per_s": round((r1 - r0) / wall, 2), "page_messages_per_s": round((b1 - b0) / wall, 1),
             "inferences": i1 - i0, "inferences_per_s": round((i1 - i0) / wall, 3),
-            "control_steps_per_s": round((s1 - s0) / wall, 3), "seconds": round(wall, 2)}
+            "control_steps_per_s": round((s1 - s0) / wall, 3), "episodes_started": e1 - e0,
+            "seconds": round(wall, 2)}
 
 
 def _bench(args: argparse.Namespace) -> int:

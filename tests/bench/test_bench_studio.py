@@ -25,4 +25,5 @@ def test_bench_studio_page_updates() -> None:
     print(json.dumps(doc, indent=1))
     assert doc["seconds"] > 0 and doc["sides"] == 2
     assert doc["inferences"] >= 1, "no inference ran during the measurement: the rollouts were not running"
-    print(f"scene updates in the page: {doc['page_updates_per_s']}/s (target >= 20: {doc['meets_target']})")
+    print(f"scene updates in the page: {doc['page_updates_per_s']}/s, robot pose updates "
+          f"{doc['page_robot_pose_updates_per_s']}/s (target >= 20: {doc['meets_target']})")
