@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any, Literal, Optional
 
 from fastapi import Depends, FastAPI, HTTPException, Request
-from fastapi.responses import FileResponse, JSONResponse, RedirectResponse
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, RedirectResponse
 from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel, ConfigDict, Field, create_model, model_validator
 
@@ -269,6 +269,35 @@ def _static_routes(app: FastAPI, studio: Any) -> None:
     def viser_client() -> FileResponse:
         return FileResponse(bundle / "index.html")
 
+    @app.get("/collect", include_in_schema=False)
+    def collect(request: Request) -> HTMLResponse:
+        """One page on one origin: the 3-D view (viser's client) beside the device page (keyboard, gamepad, WebHID)."""
+        host = request.url.hostname or "127.0.0.1"
+        view = f"/viser/?websocket=ws://{host}:{studio.viser_port}"
+        return HTMLResponse(COLLECT_PAGE.replace("{VIEW}", view).replace("{DEVICE}", _device_page()))
+
+    @app.get("/device/", include_in_schema=False)
+    def device_index() -> RedirectResponse:
+        return RedirectResponse(_device_page())
+
     app.mount("/viser", StaticFiles(directory=bundle), name="viser")
     if WEB_ASSETS.is_dir():
         app.mount("/device", StaticFiles(directory=WEB_ASSETS, html=True), name="device")
+
+
+def _device_page() -> str:
+    for name in ("index.html", "device.html"):
+        if (WEB_ASSETS / name).is_file():
+            return f"/device/{name}"
+    return "/device/"
+
+
+COLLECT_PAGE = """<!doctype html>
+<html lang="en"><head><meta charset="utf-8"><title>Lan-o3dp Studio: collect</title>
+<style>html,body{margin:0;height:100%;font-family:sans-serif}body{display:flex}
+#view{flex:3;border:0;height:100%}#device{flex:1;min-width:320px;border:0;border-left:1px solid #ccc;height:100%}</style>
+</head><body>
+<iframe id="view" src="{VIEW}" title="3-D view"></iframe>
+<iframe id="device" src="{DEVICE}" title="teleop devices" allow="hid; gamepad"></iframe>
+</body></html>
+"""

@@ -159,7 +159,7 @@ class Studio:
             f"  policy            : {self.state.source.label}",
         ]
         if self.teleop is not None:
-            lines.append(f"  teleop device page: {self.api_url}/device/")
+            lines.append(f"  teleop device page: {self.api_url}/device/   (with the 3-D view: {self.api_url}/collect)")
         if self.host not in LOCALHOSTS:
             lines.append(
                 f"WARNING: bound to {self.host}: the control token crosses the network in clear text (plain HTTP), "

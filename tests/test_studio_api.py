@@ -56,6 +56,8 @@ def test_read_endpoints_answer_viewers(http, studio) -> None:
     assert [s["label"] for s in sides] == ["guided", "unguided"]
     assert http.get("/docs").status_code == 200
     assert "viser" in http.get("/viser/").text.lower()
+    page = http.get("/collect").text
+    assert "/viser/?websocket=ws://" in page and "/device/" in page
     root = http.get("/", follow_redirects=False)
     assert root.status_code in (302, 307) and f"websocket=ws://" in root.headers["location"]
 
