@@ -299,6 +299,7 @@ class Panels:
         self._lock = threading.Lock()
         server.on_client_connect(self._connect)
         server.on_client_disconnect(self._disconnect)
+        studio.state.listeners.append(self._on_state)
         self._period = 1.0 / refresh_hz
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="studio-panels", daemon=True)
@@ -315,6 +316,22 @@ class Panels:
 
     def close(self) -> None:
         self._stop.set()
+
+    def _on_state(self, what: str) -> None:
+        """Show guidance set elsewhere (HTTP API, another control) in every token holder's controls."""
+        if what != "guidance":
+            return
+        g = self.studio.state.guidance
+        shown = {"g_mode": g.mode, "g_rho": float(g.rho), "g_q_star": float(g.q_star), "g_steps": int(g.steps),
+                 "g_scheduler": g.scheduler, "g_grad": g.grad, "g_xy_only": g.xy_only,
+                 "g_clip": float(g.clip or 0.0), "g_window": int(g.window or 0), "g_last_step": g.last_step}
+        with self._lock:
+            panels = [p for p in self.clients.values() if p.authorised]
+        for panel in panels:
+            for key, value in shown.items():
+                control = panel.controls.get(key)
+                if control is not None and control.value != value:
+                    control.value = value  # server-side set: the callback's event has no client, so it is ignored
 
     # ----- texts -----
     def header_text(self) -> str:
