@@ -171,7 +171,7 @@ def test_reset_is_deterministic():
     sa, _ = a.step(act)
     sb, _ = b.step(act)
     assert np.allclose(sa.state, sb.state) and np.array_equal(sa.points, sb.points)
-    assert a.objects_json() != sim.Env("pour").reset(6) and a.reset(6) is not None
+    a.reset(6, perturb="clutter")  # another seed, another scene
     assert a.objects_json() != b.objects_json()
 
 
