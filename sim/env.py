@@ -380,6 +380,7 @@ class Env:
         clipped = bool(np.any(target != a[:3]))
         quat = rot6d_to_quat(a[3:9])
         robot = self.robot
+        self._commanded = (target.copy(), np.asarray(quat, float), float(a[9]))
         joints, residual = robot.solve_ik(target, quat)
         robot.command_joints(joints)
         close = a[9] >= 0.5
@@ -501,8 +502,9 @@ class Env:
             obs.points, obs.points_count = farthest_point_sample(np.concatenate(union), n)
             if sum(obs.object_counts.get(t, 0) for t in targets) == 0:
                 obs.points_count = 0
-        obstacle = [obs.object_points[nm][: obs.object_counts[nm]] for nm in self.names_by_role("obstacle") if obs.object_counts.get(nm)]
-        obs.obstacle_points = np.concatenate(obstacle) if obstacle else np.zeros((0, 3), np.float32)
+        # Guidance needs every obstacle, also one the arm hides now: its last visible cloud.
+        obstacle = [self._last_clouds[nm] for nm in self.names_by_role("obstacle") if nm in self._last_clouds]
+        obs.obstacle_points = np.concatenate(obstacle).astype(np.float32) if obstacle else np.zeros((0, 3), np.float32)
         if self.scene_cloud_enabled:
             obs.scene_points = scene_points(depth, seg, camera.backproject, self.n_scene_points)
         return obs
@@ -621,6 +623,7 @@ class Env:
                 self.add_object(spec, pose[:3], pose[3:], role=o["role"])
             else:
                 self.move_object(spec.name, pose[:3], pose[3:])
+        self.instruction = description.get("instruction", self.instruction)
         return self.observe()
 
     # Expert -------------------------------------------------------------------------------------

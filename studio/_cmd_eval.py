@@ -24,22 +24,29 @@ def _checkpoint(args: argparse.Namespace) -> str:
 
 
 def _check(args: argparse.Namespace) -> str:
-    from policy import CheckpointError, read_checkpoint_config
+    from policy import CheckpointError, load_model, read_checkpoint_config
     from sim.tasks import task_names
 
     if args.task not in task_names():
         raise CliError(f"unknown task {args.task!r}; tasks: {', '.join(task_names())}")
-    if args.episodes < 1:
-        raise CliError(f"--episodes must be at least 1, got {args.episodes}")
     ckpt = _checkpoint(args)
     try:
         meta = read_checkpoint_config(ckpt)
+        trained = meta.get("config", {}).get("task")
+        if trained and trained != args.task:
+            raise CliError(f"checkpoint {ckpt} was trained on task {trained!r}, not {args.task!r}")
+        load_model(ckpt)  # weights too: a truncated file fails here, not in a worker
     except CheckpointError as exc:
         raise CliError(str(exc)) from None
-    trained = meta.get("config", {}).get("task")
-    if trained and trained != args.task:
-        raise CliError(f"checkpoint {ckpt} was trained on task {trained!r}, not {args.task!r}")
     return ckpt
+
+
+def _run(report, spec, args: argparse.Namespace) -> dict:
+    """Run a report; scene errors a user caused (no room for the obstacle, ...) exit 2."""
+    try:
+        return report(spec, _seeds(args), workers=args.workers)
+    except ValueError as exc:
+        raise CliError(f"evaluation of {args.task} stopped: {exc}") from None
 
 
 def _seeds(args: argparse.Namespace) -> range:
@@ -51,7 +58,7 @@ def _success(args: argparse.Namespace) -> int:
 
     spec = EvalSpec(task=args.task, checkpoint=_check(args), camera=args.camera, perturb=args.perturb)
     t0 = time.perf_counter()
-    doc = success_report(spec, _seeds(args), workers=args.workers)
+    doc = _run(success_report, spec, args)
     doc["seconds"] = round(time.perf_counter() - t0, 1)
     emit(args, doc, f"{args.task}: success {doc['success_rate']:.0%} over {doc['episodes']} episodes (seeds {args.seed}..{args.seed + args.episodes - 1})")
     return 0
@@ -121,7 +128,7 @@ def _avoidance(args: argparse.Namespace) -> int:
     spec = EvalSpec(task=args.task, checkpoint=ckpt, camera=args.camera, obstacle=args.obstacle, at=at,
                     modes=tuple(modes), guidance=tuple(guidance))
     t0 = time.perf_counter()
-    doc = avoidance_report(spec, _seeds(args), workers=args.workers)
+    doc = _run(avoidance_report, spec, args)
     doc["seconds"] = round(time.perf_counter() - t0, 1)
     lines = [f"{r['mode']:<6} success {r['success']:.0%}  collision-free {r['collision_free']:.0%}  both {r['success_and_collision_free']:.0%}" for r in doc["results"]]
     emit(args, doc, "\n".join(lines))
@@ -129,12 +136,15 @@ def _avoidance(args: argparse.Namespace) -> int:
 
 
 def _common(p: argparse.ArgumentParser) -> None:
+    from sim.camera import VIEWS
+    from studio._cmd_sim import positive_int, seed_arg
+
     p.add_argument("--task", required=True)
     p.add_argument("--checkpoint", default=None, help="checkpoint folder (default: the task's shipped one)")
-    p.add_argument("--episodes", type=int, default=20)
-    p.add_argument("--seed", type=int, default=0, help="first evaluation seed (demos use 1000+, calibration 500+)")
-    p.add_argument("--camera", default="front", help="camera view (front, front_left, front_right, overhead)")
-    p.add_argument("--workers", type=int, default=1, help="worker processes")
+    p.add_argument("--episodes", type=positive_int, default=20)
+    p.add_argument("--seed", type=seed_arg, default=0, help="first evaluation seed (demos use 1000+, calibration 500+)")
+    p.add_argument("--camera", choices=list(VIEWS), default="front", help="camera view")
+    p.add_argument("--workers", type=positive_int, default=1, help="worker processes")
     add_json_flag(p)
 
 

@@ -23,6 +23,28 @@ def parse_seeds(text: str) -> range:
     return range(a, b)
 
 
+def seed_arg(text: str) -> int:
+    """argparse type: a non-negative integer seed."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a seed is a non-negative integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"a seed is a non-negative integer, got {value}")
+    return value
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {value}")
+    return value
+
+
 def _check_task(name: str) -> str:
     from sim.tasks import task_names
 
@@ -146,7 +168,7 @@ def register(commands, bench) -> None:
 
     scene = sub.add_parser("scene", help="OBJECTS.json of one scene and its instruction")
     scene.add_argument("--task", required=True)
-    scene.add_argument("--seed", type=int, default=0)
+    scene.add_argument("--seed", type=seed_arg, default=0)
     scene.add_argument("--perturb", choices=["clutter", "similar", "instance"], default=None)
     scene.add_argument("--gui", action="store_true", help="open pybullet's GUI (local debugging)")
     add_json_flag(scene)
@@ -162,8 +184,8 @@ def register(commands, bench) -> None:
     expert.set_defaults(handler=_expert)
 
     b = bench.add_parser("sim", help="control rate with and without rendering; expert success table")
-    b.add_argument("--seeds", type=int, default=50, help="seeds per task for the success table")
-    b.add_argument("--rate-seeds", type=int, default=3, help="episodes timed for the control rate")
+    b.add_argument("--seeds", type=positive_int, default=50, help="seeds per task for the success table")
+    b.add_argument("--rate-seeds", type=positive_int, default=3, help="episodes timed for the control rate")
     b.add_argument("--tasks", default=None, help="comma-separated tasks (default: all)")
     add_json_flag(b)
     b.set_defaults(handler=_bench)

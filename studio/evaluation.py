@@ -51,23 +51,27 @@ def _episode_chunk(spec: EvalSpec, seeds: Sequence[int]) -> list[list[dict[str, 
     base = model.config.guidance
     params = [base.replace(mode=m, **g) for m, g in zip(spec.modes, spec.guidance)]
     needs_scene = model.config.obs_type == "scene"
-    envs = [Env(spec.task, camera=spec.camera, n_points=model.config.n_points, scene_cloud=needs_scene) for _ in spec.modes]
-    loop = ClosedLoop(model, envs, guidance=params, record_history=False)
-    obstacles = [ObstacleRequest.parse(spec.obstacle, spec.at)] if spec.obstacle else []
-    limit = spec.max_steps or envs[0].max_steps
-    out = []
-    for seed in seeds:
-        loop.reset(seed, obstacles=obstacles, perturb=spec.perturb, noise_seed=seed)
-        figures = loop.run(limit)
-        out.append([
-            {"seed": int(seed), "mode": m, "success": bool(f.success), "steps": f.step,
-             "collision_steps": f.collisions, "collision_free": f.collisions == 0,
-             "min_clearance": None if not math.isfinite(f.min_clearance) else round(f.min_clearance, 4),
-             "reason": f.reason}
-            for m, f in zip(spec.modes, figures)
-        ])
-    for env in envs:
-        env.close()
+    envs = []
+    try:
+        for _ in spec.modes:
+            envs.append(Env(spec.task, camera=spec.camera, n_points=model.config.n_points, scene_cloud=needs_scene))
+        loop = ClosedLoop(model, envs, guidance=params, record_history=False)
+        obstacles = [ObstacleRequest.parse(spec.obstacle, spec.at)] if spec.obstacle else []
+        limit = spec.max_steps or envs[0].max_steps
+        out = []
+        for seed in seeds:
+            loop.reset(seed, obstacles=obstacles, perturb=spec.perturb, noise_seed=seed)
+            figures = loop.run(limit)
+            out.append([
+                {"seed": int(seed), "mode": m, "success": bool(f.success), "steps": f.step,
+                 "collision_steps": f.collisions, "collision_free": f.collisions == 0,
+                 "min_clearance": None if not math.isfinite(f.min_clearance) else round(f.min_clearance, 4),
+                 "reason": f.reason}
+                for m, f in zip(spec.modes, figures)
+            ])
+    finally:
+        for env in envs:
+            env.close()
     return out
 
 

@@ -53,6 +53,8 @@ def test_sim_expert_reports_per_seed():
         (("sim", "expert", "--task", "fly", "--json"), "unknown task 'fly'; tasks: pour"),
         (("sim", "expert", "--task", "pour", "--seeds", "5:2", "--json"), "--seeds A:B needs"),
         (("sim", "scene", "--json"), "--task"),
+        (("sim", "scene", "--task", "pour", "--seed", "-1", "--json"), "non-negative integer"),
+        (("bench", "sim", "--seeds", "0", "--json"), "integer >= 1"),
     ],
 )
 def test_bad_input_exits_2_with_a_json_error(args, message):

@@ -62,6 +62,8 @@ def test_eval_avoidance_gives_one_row_per_mode_on_the_same_scene(checkpoint):
     for r in doc["results"]:
         assert set(r) >= {"episodes", "success", "collision_free", "success_and_collision_free"}
         assert r["success_and_collision_free"] <= min(r["success"], r["collision_free"])
+    (none, clean), = doc["per_episode"]  # one seed: both modes ran it, as sides of one loop
+    assert none["seed"] == clean["seed"] == 0 and none["steps"] > 0 and clean["steps"] > 0
 
 
 @pytest.mark.parametrize(
@@ -73,6 +75,8 @@ def test_eval_avoidance_gives_one_row_per_mode_on_the_same_scene(checkpoint):
         (("avoidance", "--task", "reach_target", "--obstacle", "box", "--at", "half", "--json"), "--at must be x,y"),
         (("avoidance", "--task", "pour", "--obstacle", "box", "--json"), "trained on task 'reach_target'"),
         (("avoidance", "--task", "reach_target", "--obstacle", "box", "--rho", "clean=-1", "--json"), "rho"),
+        (("success", "--task", "reach_target", "--camera", "side", "--json"), "invalid choice: 'side'"),
+        (("success", "--task", "reach_target", "--episodes", "0", "--json"), "integer >= 1"),
     ],
 )
 def test_eval_bad_input_is_a_clear_error(checkpoint, args, message):

@@ -41,9 +41,9 @@ def test_backprojection_lands_on_known_geometry(client, view):
     surface_dist = np.abs(np.max(q, axis=1))
     assert np.median(surface_dist) < 0.002
     assert surface_dist.max() < 0.006
-    # And projection inverts back-projection.
-    uv = cam.project(centre[None])[0]
-    assert np.allclose(uv, cam.project(cam.backproject(depth, seg == body)[:1])[0], atol=60)
+    # And projection inverts back-projection, pixel for pixel.
+    v, u = np.nonzero((seg == body) & (depth > 0))
+    assert np.allclose(cam.project(pts), np.stack([u, v], 1), atol=0.01)
 
 
 def test_farthest_point_sample_pads_and_counts():
@@ -89,6 +89,23 @@ def test_occluded_target_keeps_last_cloud_with_zero_count():
     obs = env.observe()
     assert obs.object_counts["cube"] == 0 and obs.points_count == 0
     assert np.allclose(obs.points, before)
+
+
+def test_hidden_obstacle_stays_in_the_guidance_cloud():
+    from sim.objects import ObjectSpec
+
+    env = sim.Env("reach_target")
+    env.reset(0)
+    name = env.add_obstacle("box", at=(0.55, -0.2))
+    seen = env.observe().obstacle_points.copy()
+    assert len(seen) > 0
+    box = env.object_position(name)
+    cam = env.camera.world_T_camera[:3, 3]
+    mid = box + 0.3 * (cam - box)
+    env.add_object(ObjectSpec(name="wall", category="box", color="gray", size={"length": 0.05, "width": 0.4, "height": 0.4}, static=True), (mid[0], mid[1], mid[2] - 0.2))
+    obs = env.observe()
+    assert obs.object_counts[name] == 0  # the camera cannot see it now
+    assert np.array_equal(obs.obstacle_points, seen)  # guidance still can
 
 
 def test_depth_noise_changes_depth_but_not_geometry_much():
@@ -149,7 +166,7 @@ def test_task_names_its_targets_and_words_an_instruction(task):
     names = env.task.target_names(env)
     cats = [env.objects[n].spec.category for n in names]
     assert tuple(cats) == env.task.target_categories
-    assert env.instruction and all(c in env.instruction for c in cats if c != "drawer" or "drawer" in env.instruction)
+    assert all(c in env.instruction for c in cats), (env.instruction, cats)
 
 
 def test_similar_objects_are_named_by_colour_in_the_instruction():
@@ -176,6 +193,10 @@ def test_reset_is_deterministic():
 
 
 def test_raw_state_round_trip_replays_identically():
+    """Restoring a mid-episode raw state and replaying the same actions reproduces the
+    robot, the grasp and the bowl and pan within 2 mm. pybullet's contact cache is not
+    part of the state, so the nine spheres rolling in the carried bowl diverge by
+    centimetres (measured up to 2.5 cm): they are only required to stay in the bowl."""
     env = sim.Env("pour", render=False)
     obs = env.reset(2)
     expert = env.make_expert()
@@ -188,10 +209,15 @@ def test_raw_state_round_trip_replays_identically():
         actions.append(a)
         obs, _ = env.step(a)
     after = env.get_state()
+    positions = {n: env.object_position(n) for n in env.objects}
     env.set_state(saved)
     for a in actions:
         env.step(a)
-    assert np.allclose(env.get_state()[:9], after[:9], atol=1e-3)
+    assert np.allclose(env.get_state()[:9], after[:9], atol=1e-3)  # robot joints
+    assert env.robot.grasped_body == env.objects["bowl"].body
+    for name, pos in positions.items():
+        tol = 0.002 if name in ("bowl", "pan") else 0.06
+        assert np.linalg.norm(env.object_position(name) - pos) < tol, name
 
 
 def test_scene_description_rebuilds_the_scene():
@@ -202,6 +228,8 @@ def test_scene_description_rebuilds_the_scene():
     other.reset_from_scene(desc)
     assert other.objects_json() == env.objects_json()
     assert other.instruction == env.instruction
+    desc["instruction"] = "put the tape in the drawer, mind the kettle"  # as recorded by a user
+    assert other.reset_from_scene(desc) is not None and other.instruction == desc["instruction"]
 
 
 # Bad input ---------------------------------------------------------------------------------
