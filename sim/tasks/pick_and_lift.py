@@ -1,7 +1,7 @@
 """RLBench ``pick_and_lift``: grasp the named cube among distractor cubes and lift it.
 
 Variation: the target's colour, positions and yaws of three cubes. Success: the target
-cube held by the gripper with its centre at least 0.15 m above the table (RLBench checks
+cube held by the gripper with its bottom at least 0.15 m above the table (RLBench checks
 the cube inside a lift-target region above the table).
 """
 
