@@ -30,7 +30,8 @@ from typing import Any, Iterable, Sequence
 import numpy as np
 import torch
 
-from policy import POINTS, STATE, DiffusionPolicyModel, GuidanceParams, SampleResult, closest_obstacle_point
+from policy import STATE, DiffusionPolicyModel, GuidanceParams, SampleResult, closest_obstacle_point
+from policy.diffusion import OBS_KEY
 
 
 @dataclass
@@ -116,6 +117,7 @@ class ClosedLoop:
             raise ValueError(f"all sides must run the same task, got {sorted(tasks)}")
         self.model = model.eval()
         self.config = model.config
+        self._visual_key = OBS_KEY[self.config.obs_type]
         self.record_history = record_history
         self.sides = [_Side(env, g, deque(maxlen=self.config.n_obs_steps)) for env, g in zip(envs, guidance)]
         self._queue: deque[np.ndarray] = deque()  # (B, Da) actions, one row per side
@@ -166,7 +168,20 @@ class ClosedLoop:
                 side.history[-1] = self._policy_step(side.obs)
 
     def _policy_step(self, obs: Any) -> dict[str, np.ndarray]:
-        return {POINTS: np.asarray(obs.points, np.float32), STATE: np.asarray(obs.state, np.float32)}
+        """One observation step in the model's terms: its visual input (the object-centric
+        cloud, the scene cloud of the DP3 baseline, or the image of the 2-D baseline) and the state."""
+        kind = self.config.obs_type
+        if kind == "points":
+            visual = np.asarray(obs.points, np.float32)
+        elif kind == "scene":
+            if obs.scene_points is None:
+                raise ValueError("a scene-cloud policy needs its envs built with scene_cloud=True")
+            visual = np.asarray(obs.scene_points, np.float32)
+        else:
+            if obs.rgb is None:
+                raise ValueError("an image policy needs rendering envs (render=True)")
+            visual = np.asarray(obs.rgb, np.uint8)
+        return {self._visual_key: visual, STATE: np.asarray(obs.state, np.float32)}
 
     # ----- the loop -----
     @property
@@ -183,11 +198,12 @@ class ClosedLoop:
         """Run one batched inference for all sides and queue its executed actions."""
         cfg = self.config
         to = cfg.n_obs_steps
-        batch: dict[str, list[np.ndarray]] = {POINTS: [], STATE: []}
+        key = self._visual_key
+        batch: dict[str, list[np.ndarray]] = {key: [], STATE: []}
         for side in self.sides:
             hist = list(side.history)
             hist = [hist[0]] * (to - len(hist)) + hist  # pad at episode start
-            batch[POINTS].append(np.stack([h[POINTS] for h in hist]))  # (To, N, 3)
+            batch[key].append(np.stack([h[key] for h in hist]))  # (To, N, 3) or (To, H, W, 3)
             batch[STATE].append(np.stack([h[STATE] for h in hist]))  # (To, Ds)
         obs = {k: np.stack(v) for k, v in batch.items()}  # (B, To, ...)
         ee = np.stack([s.obs.robot.ee_position for s in self.sides]).astype(np.float32)  # (B, 3)

@@ -85,3 +85,24 @@ def test_eval_bad_input_is_a_clear_error(checkpoint, args, message):
     out = run(*args)
     assert out.returncode == 2, out.stderr[-2000:]
     assert message in json.loads(out.stdout)["error"]
+
+
+@pytest.mark.parametrize("obs_type", ["scene", "rgb"])
+def test_closed_loop_feeds_the_baselines_their_own_observation(obs_type):
+    """The DP3 (scene cloud) and DP (image) baselines run through the same closed loop."""
+    from studio.rollout import ClosedLoop
+
+    env = sim.Env("reach_target", n_points=64, n_scene_points=128, scene_cloud=obs_type == "scene")
+    obs = env.reset(1000)
+    key = {"scene": "scene_point_cloud", "rgb": "img"}[obs_type]
+    visual = obs.scene_points if obs_type == "scene" else obs.rgb
+    episode = {key: np.stack([visual] * 4), "state": np.stack([obs.state] * 4),
+               "action": np.tile(np.concatenate([obs.state[:9], [0.0]]), (4, 1)).astype(np.float32)}
+    config = policy.PolicyConfig(obs_type=obs_type, encoder="resnet18" if obs_type == "rgb" else "dp3_mlp",
+                                 unet_preset="micro", n_points=128, task="reach_target")
+    model = build_model([episode], config)
+    loop = ClosedLoop(model, [env], guidance=[model.config.guidance.replace(mode="none")], record_history=False)
+    loop.reset(0)
+    loop.run(3)
+    assert loop.n_inferences == 1 and loop.figures()[0].step == 3
+    env.close()
