@@ -23,26 +23,24 @@ def parse_seeds(text: str) -> range:
     return range(a, b)
 
 
-def seed_arg(text: str) -> int:
-    """argparse type: a non-negative integer seed."""
+def _int_at_least(text: str, low: int, what: str) -> int:
     try:
         value = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"a seed is a non-negative integer, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"a seed is a non-negative integer, got {value}")
+        value = None
+    if value is None or value < low:
+        raise argparse.ArgumentTypeError(f"{what}, got {text!r}")
     return value
+
+
+def seed_arg(text: str) -> int:
+    """argparse type: a non-negative integer seed."""
+    return _int_at_least(text, 0, "a seed is a non-negative integer")
 
 
 def positive_int(text: str) -> int:
     """argparse type: an integer >= 1."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {value}")
-    return value
+    return _int_at_least(text, 1, "expected an integer >= 1")
 
 
 def _check_task(name: str) -> str:

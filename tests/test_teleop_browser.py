@@ -11,23 +11,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from _teleop_server import TOKEN, serve
+from studio._cmd_studio import CHROMIUM as CHROMIUM_PATH, CHROMIUM_ARGS
+from _teleop_server import TOKEN, serve, wait_for
 from studio.teleop import TeleopController
 
-CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM = Path(CHROMIUM_PATH)
 pytestmark = [
     pytest.mark.browser,
     pytest.mark.skipif(not CHROMIUM.exists(), reason="Debian's chromium is not installed"),
 ]
-ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
-        "--disable-sync", "--no-first-run"]
 
-
-def wait_for(predicate, timeout: float = 5.0, what: str = "condition") -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        assert time.monotonic() < deadline, f"timed out waiting for {what}"
-        time.sleep(0.05)
 
 
 @pytest.fixture(scope="module")
@@ -36,7 +29,7 @@ def page(tmp_path_factory):
     store = tmp_path_factory.mktemp("teleop-browser") / "{task}.zarr"
     controller = TeleopController("reach_target", store_path=store, durable=False).start()
     with serve(controller, static=True) as address, playwright.sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=ARGS)
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS)
         pg = browser.new_page()
         pg.goto(f"http://{address}/device.html?token={TOKEN}")
         pg.wait_for_function("document.getElementById('connection').textContent === 'connected'", timeout=10_000)

@@ -7,7 +7,6 @@ server-side. The gizmo's drag callback is fired with viser's own event type.
 
 from __future__ import annotations
 
-import socket
 import threading
 import time
 from pathlib import Path
@@ -15,29 +14,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from _teleop_server import _free_port, wait_for
+from studio._cmd_studio import CHROMIUM as CHROMIUM_PATH, CHROMIUM_ARGS
 from studio.teleop import TeleopController
 from studio.teleop_panel import add_ee_gizmo, add_teleop_panel, status_markdown
 
-CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM = Path(CHROMIUM_PATH)
 pytestmark = [
     pytest.mark.browser,
     pytest.mark.skipif(not CHROMIUM.exists(), reason="Debian's chromium is not installed"),
 ]
-ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
-        "--disable-sync", "--no-first-run"]
 
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_for(predicate, timeout: float = 10.0, what: str = "condition") -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        assert time.monotonic() < deadline, f"timed out waiting for {what}"
-        time.sleep(0.05)
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +45,7 @@ def studio(tmp_path_factory):
         ready.set()
 
     with playwright.sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=ARGS)
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS)
         page = browser.new_page(viewport={"width": 1280, "height": 800})
         page.goto(f"http://127.0.0.1:{server.get_port()}")
         assert ready.wait(30), "viser's client did not connect"
