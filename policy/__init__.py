@@ -12,7 +12,15 @@ Works on arrays and tensors only (no simulator, no store files). Public API:
 """
 
 from .backends import BACKENDS, OnnxDenoiser, make_denoiser
-from .checkpoint import CheckpointError, load_model, load_policy, read_checkpoint_config, save_checkpoint
+from .checkpoint import (
+    CheckpointError,
+    calibrated_rho,
+    load_model,
+    load_policy,
+    read_checkpoint_config,
+    save_checkpoint,
+    write_guidance_calibration,
+)
 from .config import GUIDANCE_MODES, UNET_PRESETS, GuidanceParams, PolicyConfig
 from .dataset import WindowSampler
 from .diffusion import (
@@ -51,6 +59,7 @@ __all__ = [
     "UNET_PRESETS",
     "WindowSampler",
     "build_model",
+    "calibrated_rho",
     "closest_obstacle_point",
     "hinge_cost",
     "load_model",
@@ -58,4 +67,5 @@ __all__ = [
     "read_checkpoint_config",
     "save_checkpoint",
     "train",
+    "write_guidance_calibration",
 ]

@@ -144,7 +144,37 @@ def load_model(path: str | Path) -> DiffusionPolicyModel:
             f"wrong shape {[(k, tuple(tensors[k].shape), tuple(expected[k].shape)) for k in wrong[:5]]}"
         )
     model.load_state_dict({k: v.to(expected[k].dtype) for k, v in tensors.items()})
+    model.calibrated_rho = calibrated_rho(meta)
     return model.eval()
+
+
+def calibrated_rho(meta: dict[str, Any]) -> dict[str, float]:
+    """Per guidance mode, the rho calibrated for this checkpoint (``{}`` when never calibrated).
+
+    ``lan-o3dp eval calibrate --write`` records it in ``config.json`` under
+    ``guidance_calibration``; evaluation uses it for a mode given no ``--rho``.
+    """
+    table = (meta.get("guidance_calibration") or {}).get("rho") or {}
+    return {str(k): float(v) for k, v in table.items()}
+
+
+def write_guidance_calibration(path: str | Path, calibration: dict[str, Any]) -> Path:
+    """Record ``calibration`` (with a ``rho`` table per mode) in the checkpoint's ``config.json``.
+
+    The clean mode's rho also becomes the checkpoint's default guidance (what the studio's
+    guided side starts from). The file is replaced atomically; the weights are untouched.
+    """
+    directory = _resolve(path)
+    meta = read_checkpoint_config(directory)
+    meta["guidance_calibration"] = calibration
+    clean = calibration.get("rho", {}).get("clean")
+    if clean is not None:
+        meta["config"]["guidance"]["rho"] = float(clean)
+        meta["guidance"] = meta["config"]["guidance"]
+    tmp = directory / (CONFIG_FILE + ".tmp")
+    tmp.write_text(json.dumps(meta, indent=2))
+    tmp.replace(directory / CONFIG_FILE)
+    return directory
 
 
 def load_policy(path: str | Path, **policy_kwargs: Any) -> "Policy":

@@ -128,6 +128,9 @@ class DiffusionPolicyModel(nn.Module):
         if config.obs_type != "rgb" and points_normalizer is None:
             raise ValueError(f"obs_type {config.obs_type!r} needs a points_normalizer")
         self.config = config
+        # Per guidance mode, the rho calibrated on obstacle scenes (set by load_model from the
+        # checkpoint's guidance_calibration; empty for a model never calibrated).
+        self.calibrated_rho: dict[str, float] = {}
         self.encoder = build_encoder(config)
         self.unet = ConditionalUnet1D(
             config.action_dim,

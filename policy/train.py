@@ -105,6 +105,7 @@ def train(
     fp16_weights: bool = False,
     progress: bool = True,
     threads: int | None = None,
+    checkpoint_every: int = 0,
 ) -> Path:
     """Train a diffusion policy on ``episodes`` and write the run into ``run_dir``.
 
@@ -123,6 +124,8 @@ def train(
         fp16_weights: store the checkpoint's weights as float16.
         progress: show a tqdm bar with the loss.
         threads: torch CPU threads (None = leave as is).
+        checkpoint_every: also write the EMA weights to ``run_dir / "checkpoint"`` every this
+            many epochs (0 = only at the end), so a run cut short keeps its progress.
 
     Returns:
         The checkpoint folder (``run_dir / "checkpoint"``), loadable with ``load_policy``.
@@ -175,10 +178,20 @@ def train(
         with log_path.open("a") as fh:
             fh.write(json.dumps(record) + "\n")
         bar.set_postfix(loss=f"{record['loss']:.4f}")
+        if checkpoint_every and (epoch + 1) % checkpoint_every == 0 and epoch + 1 < epochs:
+            summary = _summary(log, epochs, batch_size, seed, lr, len(sampler), len(episodes))
+            save_checkpoint(ema.model, run_dir / "checkpoint", fp16=fp16_weights, extra={"training": summary})
+            _plot_loss(log, run_dir / "loss.png")
     _plot_loss(log, run_dir / "loss.png")
-    summary = {"epochs": epochs, "batch_size": batch_size, "seed": seed, "windows": len(sampler),
-               "episodes": len(episodes), "final_loss": log[-1]["loss"], "seconds": log[-1]["seconds"]}
+    summary = _summary(log, epochs, batch_size, seed, lr, len(sampler), len(episodes))
     return save_checkpoint(ema.model, run_dir / "checkpoint", fp16=fp16_weights, extra={"training": summary})
+
+
+def _summary(log: list[dict[str, Any]], epochs: int, batch_size: int, seed: int, lr: float,
+             windows: int, episodes: int) -> dict[str, Any]:
+    """The training record stored with a checkpoint (``epochs_done`` < ``epochs`` while running)."""
+    return {"epochs": epochs, "epochs_done": len(log), "batch_size": batch_size, "seed": seed, "lr": lr,
+            "windows": windows, "episodes": episodes, "final_loss": log[-1]["loss"], "seconds": log[-1]["seconds"]}
 
 
 __all__ = ["train", "build_model", "EMA", "cosine_with_warmup"]

@@ -73,17 +73,19 @@ class ObstacleRequest:
         return {"category": self.category, "mesh_path": self.mesh_path, "at": self.at, "scale": self.scale}
 
     @classmethod
-    def parse(cls, spec: str, at: tuple[float, float] | None = None) -> "ObstacleRequest":
-        """A category from the vocabulary or a path to an OBJ/STL file."""
+    def parse(cls, spec: str, at: tuple[float, float] | None = None, scale: float = 1.0) -> "ObstacleRequest":
+        """A category from the vocabulary or a path to an OBJ/STL file, uniformly scaled by ``scale``."""
+        if not (isinstance(scale, (int, float)) and math.isfinite(scale) and scale > 0):
+            raise ValueError(f"obstacle scale must be a positive number, got {scale!r}")
         if spec.lower().endswith((".obj", ".stl")):
             if not Path(spec).is_file():
                 raise ValueError(f"obstacle mesh file {spec!r} does not exist")
-            return cls(category="mesh", mesh_path=spec, at=at)
+            return cls(category="mesh", mesh_path=spec, at=at, scale=float(scale))
         if spec not in CATEGORIES:
             raise ValueError(
                 f"unknown obstacle {spec!r}: give a category ({', '.join(CATEGORIES)}) or an .obj/.stl path"
             )
-        return cls(category=spec, at=at)
+        return cls(category=spec, at=at, scale=float(scale))
 
 
 @dataclass

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 
 from studio.cli import CliError, add_json_flag, emit
@@ -97,7 +98,6 @@ def _per_mode(values: str | None, modes: list[str], name: str) -> list[float | N
 
 
 def _avoidance(args: argparse.Namespace) -> int:
-    from policy import GuidanceParams
     from sim import ObstacleRequest
     from studio.evaluation import EvalSpec, avoidance_report
 
@@ -108,25 +108,18 @@ def _avoidance(args: argparse.Namespace) -> int:
         raise CliError(f"--modes takes {', '.join(MODES)} (comma-separated), got {args.modes!r}")
     at = _parse_at(args.at)
     try:
-        ObstacleRequest.parse(args.obstacle, at)
+        ObstacleRequest.parse(args.obstacle, at, scale=args.obstacle_scale)
     except ValueError as exc:
         raise CliError(str(exc)) from None
     rhos = _per_mode(args.rho, modes, "rho")
-    common = {k: v for k, v in {
-        "q_star": args.q_star, "steps": args.steps, "scheduler": args.scheduler, "grad": args.grad,
-        "clip": args.clip, "window": args.window, "xy_only": True if args.xy_only else None,
-        "last_step": False if args.no_last_step else None,
-    }.items() if v is not None}
+    common = _guidance_flags(args)
     guidance = []
     for mode, rho in zip(modes, rhos):
         g = dict(common, **({"rho": rho} if rho is not None else {}))
-        try:
-            GuidanceParams(mode=mode, **g)  # validate with the schema's own messages
-        except (TypeError, ValueError) as exc:
-            raise CliError(f"guidance for mode {mode}: {exc}") from None
+        _validate(mode, g)
         guidance.append(g)
     spec = EvalSpec(task=args.task, checkpoint=ckpt, camera=args.camera, obstacle=args.obstacle, at=at,
-                    modes=tuple(modes), guidance=tuple(guidance))
+                    obstacle_scale=args.obstacle_scale, modes=tuple(modes), guidance=tuple(guidance))
     t0 = time.perf_counter()
     doc = _run(avoidance_report, spec, args)
     doc["seconds"] = round(time.perf_counter() - t0, 1)
@@ -135,21 +128,79 @@ def _avoidance(args: argparse.Namespace) -> int:
     return 0
 
 
-def _common(p: argparse.ArgumentParser) -> None:
+def _validate(mode: str, g: dict) -> None:
+    from policy import GuidanceParams
+
+    try:
+        GuidanceParams(mode=mode, **g)  # validate with the schema's own messages
+    except (TypeError, ValueError) as exc:
+        raise CliError(f"guidance for mode {mode}: {exc}") from None
+
+
+def _guidance_flags(args: argparse.Namespace) -> dict:
+    return {k: v for k, v in {
+        "q_star": args.q_star, "steps": args.steps, "scheduler": args.scheduler, "grad": args.grad,
+        "clip": args.clip, "window": args.window, "xy_only": True if args.xy_only else None,
+        "last_step": False if args.no_last_step else None,
+    }.items() if v is not None}
+
+
+def _calibrate(args: argparse.Namespace) -> int:
+    from policy import write_guidance_calibration
+    from sim import ObstacleRequest
+    from studio.evaluation import CALIBRATION_SEED, EVAL_SEED, EvalSpec, calibrate_report
+
+    ckpt = _check(args)
+    modes = [m.strip() for m in args.modes.split(",") if m.strip()]
+    if not modes or any(m not in MODES[1:] for m in modes):
+        raise CliError(f"--modes takes the guided modes noisy, clean (comma-separated), got {args.modes!r}")
+    obstacles = [o.strip() for o in args.obstacles.split(",") if o.strip()]
+    try:
+        for o in obstacles or ["?"]:
+            ObstacleRequest.parse(o, scale=args.obstacle_scale)
+        rhos = sorted({float(r) for r in args.rhos.split(",") if r.strip()})
+    except ValueError as exc:
+        raise CliError(f"{exc} (--obstacles takes categories or .obj/.stl paths, --rhos numbers in metres)") from None
+    if not rhos or any(r < 0 for r in rhos):
+        raise CliError(f"--rhos must be metres >= 0, comma-separated, got {args.rhos!r}")
+    seeds = _seeds(args)
+    if seeds.start < CALIBRATION_SEED and seeds.stop > EVAL_SEED:
+        print(f"warning: calibration seeds {seeds.start}..{seeds.stop - 1} overlap the evaluation seeds "
+              f"({EVAL_SEED}..{CALIBRATION_SEED - 1}); calibrate from --seed {CALIBRATION_SEED}", file=sys.stderr)
+    common = _guidance_flags(args)
+    for m in modes:
+        _validate(m, common)
+    spec = EvalSpec(task=args.task, checkpoint=ckpt, camera=args.camera, obstacle_scale=args.obstacle_scale,
+                    modes=tuple(modes), guidance=(common,))
+    t0 = time.perf_counter()
+    try:
+        doc = calibrate_report(spec, obstacles, rhos, seeds, workers=args.workers)
+    except ValueError as exc:
+        raise CliError(f"calibration of {args.task} stopped: {exc}") from None
+    doc["seconds"] = round(time.perf_counter() - t0, 1)
+    if args.write:
+        write_guidance_calibration(ckpt, {k: doc[k] for k in ("rho", "grid", "obstacles", "obstacle_scale", "seeds", "guidance", "score")})
+        doc["written"] = ckpt
+    lines = [f"{m}: best rho {doc['rho'][m]:g} (" + ", ".join(f"{r:g}: {doc['score'][f'{m}@{r:g}']:.0%}" for r in rhos) + ")" for m in modes]
+    emit(args, doc, "\n".join(lines) + (f"\nwritten to {ckpt}/config.json" if args.write else ""))
+    return 0
+
+
+def _common(p: argparse.ArgumentParser, seed: int = 0) -> None:
     from sim.camera import VIEWS
     from studio._cmd_sim import positive_int, seed_arg
 
     p.add_argument("--task", required=True)
     p.add_argument("--checkpoint", default=None, help="checkpoint folder (default: the task's shipped one)")
     p.add_argument("--episodes", type=positive_int, default=20)
-    p.add_argument("--seed", type=seed_arg, default=0, help="first evaluation seed (demos use 1000+, calibration 500+)")
+    p.add_argument("--seed", type=seed_arg, default=seed, help=f"first seed (default {seed}; evaluation uses 0+, calibration 500+, demos 1000+)")
     p.add_argument("--camera", choices=list(VIEWS), default="front", help="camera view")
     p.add_argument("--workers", type=positive_int, default=1, help="worker processes")
     add_json_flag(p)
 
 
 def register(commands, bench) -> None:
-    ev = commands.add_parser("eval", help="evaluate a checkpoint: success rate, obstacle avoidance")
+    ev = commands.add_parser("eval", help="evaluate a checkpoint: success rate, obstacle avoidance, rho calibration")
     sub = ev.add_subparsers(dest="eval_command", metavar="WHAT")
     ev.set_defaults(handler=lambda a: ev.print_help() or 0)
 
@@ -162,8 +213,26 @@ def register(commands, bench) -> None:
     _common(a)
     a.add_argument("--obstacle", required=True, help="a category (bottle, box, kettle, phone, laptop, ...) or an .obj/.stl path")
     a.add_argument("--at", default=None, help="x,y of the obstacle (default: the workcell's placement rule)")
+    a.add_argument("--obstacle-scale", type=float, default=1.0, help="uniform scale of the obstacle")
     a.add_argument("--modes", default="none,noisy,clean")
-    a.add_argument("--rho", default=None, help="metres: one value, or per mode as noisy=0.1,clean=0.02 (default: the checkpoint's)")
+    a.add_argument("--rho", default=None,
+                   help="metres: one value, or per mode as noisy=0.1,clean=0.02 (default: the checkpoint's calibrated rho per mode)")
+    _guidance_args(a)
+    a.set_defaults(handler=_avoidance)
+
+    c = sub.add_parser("calibrate", help="each guided mode's best rho on calibration seeds; --write records it in the checkpoint")
+    _common(c, seed=500)
+    c.add_argument("--obstacles", default="bottle,box,kettle,phone,laptop", help="categories or .obj/.stl paths, comma-separated")
+    c.add_argument("--obstacle-scale", type=float, default=1.0, help="uniform scale of every obstacle")
+    c.add_argument("--modes", default="noisy,clean", help="guided modes to calibrate")
+    c.add_argument("--rhos", default="0.003,0.01,0.03,0.1", help="the rho grid, metres, comma-separated")
+    c.add_argument("--write", action="store_true", help="record the best rho per mode in the checkpoint's config.json")
+    _guidance_args(c)
+    c.set_defaults(handler=_calibrate)
+
+
+def _guidance_args(a: argparse.ArgumentParser) -> None:
+    """The guidance schema's flags (default: the checkpoint's own guidance)."""
     a.add_argument("--q-star", type=float, default=None, help="safety distance Q*, metres")
     a.add_argument("--steps", type=int, default=None, help="denoising steps")
     a.add_argument("--scheduler", choices=["ddpm", "ddim"], default=None)
@@ -172,4 +241,3 @@ def register(commands, bench) -> None:
     a.add_argument("--window", type=int, default=None, help="guide only the last S steps")
     a.add_argument("--xy-only", action="store_true", help="distances in x, y only (the paper's real-robot runs)")
     a.add_argument("--no-last-step", action="store_true", help="no guidance on the final step (ablation)")
-    a.set_defaults(handler=_avoidance)

@@ -50,6 +50,8 @@ def read_episodes(path: str | Path, task: str, obs: str) -> tuple[list[dict[str,
 def _train(args: argparse.Namespace) -> int:
     if args.epochs < 1 or args.batch_size < 1:
         raise CliError(f"--epochs and --batch-size must be at least 1, got {args.epochs} and {args.batch_size}")
+    if args.checkpoint_every < 0:
+        raise CliError(f"--checkpoint-every must be 0 (off) or a number of epochs, got {args.checkpoint_every}")
     if args.threads is not None and args.threads < 1:
         raise CliError(f"--threads must be at least 1, got {args.threads}")
     episodes, indices, info = read_episodes(args.demos, args.task, args.obs)
@@ -73,6 +75,7 @@ def _train(args: argparse.Namespace) -> int:
         checkpoint = policy.train(
             episodes, config, run_dir, epochs=args.epochs, batch_size=args.batch_size, seed=args.seed,
             lr=args.lr, progress=not args.no_progress, threads=args.threads,
+            checkpoint_every=args.checkpoint_every, fp16_weights=args.fp16,
         )
     except ValueError as exc:
         raise CliError(str(exc)) from None
@@ -109,6 +112,9 @@ def register(commands: argparse._SubParsersAction, bench: argparse._SubParsersAc
     p.add_argument("--lr", type=float, default=1e-4, help="peak learning rate")
     p.add_argument("--seed", type=int, default=0, help="seeds weights, noise, batches and augmentation")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
+    p.add_argument("--checkpoint-every", type=int, default=10,
+                   help="also write the checkpoint every this many epochs (0: only at the end)")
+    p.add_argument("--fp16", action="store_true", help="store the weights as float16 (half the size, for shipping)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     add_json_flag(p)
     p.set_defaults(handler=_train)

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -33,9 +33,21 @@ class EvalSpec:
     perturb: str | None = None
     obstacle: str | None = None
     at: tuple[float, float] | None = None
+    obstacle_scale: float = 1.0
     modes: tuple[str, ...] = ("none",)
     guidance: tuple[dict[str, Any], ...] = ({},)  # per mode, GuidanceParams overrides
     max_steps: int | None = None
+
+
+def member_guidance(base: Any, calibrated: dict[str, float], modes: Sequence[str],
+                    overrides: Sequence[dict[str, Any]]) -> list[Any]:
+    """Per member, the checkpoint's guidance ``base`` with the member's mode, that mode's
+    calibrated rho (when the checkpoint records one), then the member's ``overrides``."""
+    out = []
+    for mode, g in zip(modes, overrides):
+        defaults = {"rho": calibrated[mode]} if mode in calibrated and mode != "none" else {}
+        out.append(base.replace(mode=mode, **{**defaults, **g}))
+    return out
 
 
 def _episode_chunk(spec: EvalSpec, seeds: Sequence[int]) -> list[list[dict[str, Any]]]:
@@ -48,15 +60,14 @@ def _episode_chunk(spec: EvalSpec, seeds: Sequence[int]) -> list[list[dict[str, 
 
     torch.set_num_threads(1)
     model = load_model(spec.checkpoint)
-    base = model.config.guidance
-    params = [base.replace(mode=m, **g) for m, g in zip(spec.modes, spec.guidance)]
+    params = member_guidance(model.config.guidance, model.calibrated_rho, spec.modes, spec.guidance)
     needs_scene = model.config.obs_type == "scene"
     envs = []
     try:
         for _ in spec.modes:
             envs.append(Env(spec.task, camera=spec.camera, n_points=model.config.n_points, scene_cloud=needs_scene))
         loop = ClosedLoop(model, envs, guidance=params, record_history=False)
-        obstacles = [ObstacleRequest.parse(spec.obstacle, spec.at)] if spec.obstacle else []
+        obstacles = [ObstacleRequest.parse(spec.obstacle, spec.at, scale=spec.obstacle_scale)] if spec.obstacle else []
         limit = spec.max_steps or envs[0].max_steps
         out = []
         for seed in seeds:
@@ -101,6 +112,11 @@ def success_report(spec: EvalSpec, seeds: Sequence[int], *, workers: int = 1) ->
 
 
 def avoidance_report(spec: EvalSpec, seeds: Sequence[int], *, workers: int = 1) -> dict[str, Any]:
+    from policy import GuidanceParams, calibrated_rho, read_checkpoint_config
+
+    meta = read_checkpoint_config(spec.checkpoint)
+    used = member_guidance(GuidanceParams.from_dict(meta["config"]["guidance"]), calibrated_rho(meta),
+                           spec.modes, spec.guidance)
     per_seed = run_episodes(spec, seeds, workers=workers)
     results = []
     for i, mode in enumerate(spec.modes):
@@ -108,14 +124,42 @@ def avoidance_report(spec: EvalSpec, seeds: Sequence[int], *, workers: int = 1) 
         n = max(len(recs), 1)
         results.append({
             "mode": mode,
-            "guidance": spec.guidance[i],
+            "guidance": used[i].to_dict(),
             "episodes": len(recs),
             "success": sum(r["success"] for r in recs) / n,
             "collision_free": sum(r["collision_free"] for r in recs) / n,
             "success_and_collision_free": sum(r["success"] and r["collision_free"] for r in recs) / n,
         })
     return {"task": spec.task, "checkpoint": spec.checkpoint, "obstacle": spec.obstacle, "at": spec.at,
-            "seeds": [int(s) for s in seeds], "results": results, "per_episode": per_seed}
+            "obstacle_scale": spec.obstacle_scale, "seeds": [int(s) for s in seeds], "results": results,
+            "per_episode": per_seed}
+
+
+def calibrate_report(spec: EvalSpec, obstacles: Sequence[str], rhos: Sequence[float], seeds: Sequence[int],
+                     *, workers: int = 1) -> dict[str, Any]:
+    """Each guided mode's best rho: success_and_collision_free over ``obstacles`` x ``seeds``.
+
+    Every (mode, rho) pair is one member of the same batched closed loop, so the grid meets
+    the same scenes and noise. Ties go to the smaller rho (the gentler push). ``spec.modes``
+    are the guided modes to calibrate; ``spec.guidance`` holds one override dict for all.
+    """
+    members = [(m, float(r)) for m in spec.modes for r in rhos]
+    common = spec.guidance[0] if spec.guidance else {}
+    scores = {f"{m}@{r:g}": [] for m, r in members}
+    for obstacle in obstacles:
+        sub = replace(spec, obstacle=obstacle, modes=tuple(m for m, _ in members),
+                      guidance=tuple({**common, "rho": r} for _, r in members))
+        for recs in run_episodes(sub, seeds, workers=workers):
+            for (m, r), rec in zip(members, recs):
+                scores[f"{m}@{r:g}"].append(rec["success"] and rec["collision_free"])
+    table = {key: sum(v) / max(len(v), 1) for key, v in scores.items()}
+    best = {}
+    for mode in spec.modes:
+        ranked = sorted(rhos, key=lambda r: (-table[f"{mode}@{float(r):g}"], r))
+        best[mode] = float(ranked[0])
+    return {"task": spec.task, "checkpoint": spec.checkpoint, "obstacles": list(obstacles),
+            "obstacle_scale": spec.obstacle_scale, "seeds": [int(s) for s in seeds], "grid": [float(r) for r in rhos],
+            "guidance": common, "score": table, "rho": best}
 
 
 def default_checkpoint(task: str) -> Path | None:

@@ -58,7 +58,7 @@ def test_eval_avoidance_gives_one_row_per_mode_on_the_same_scene(checkpoint):
     assert out.returncode == 0, out.stderr[-2000:]
     doc = json.loads(out.stdout)
     assert doc["obstacle"] == "box" and [r["mode"] for r in doc["results"]] == ["none", "clean"]
-    assert doc["results"][1]["guidance"] == {"rho": 0.03}
+    assert doc["results"][1]["guidance"]["rho"] == 0.03 and doc["results"][1]["guidance"]["mode"] == "clean"
     for r in doc["results"]:
         assert set(r) >= {"episodes", "success", "collision_free", "success_and_collision_free"}
         assert r["success_and_collision_free"] <= min(r["success"], r["collision_free"])
@@ -77,6 +77,9 @@ def test_eval_avoidance_gives_one_row_per_mode_on_the_same_scene(checkpoint):
         (("avoidance", "--task", "reach_target", "--obstacle", "box", "--rho", "clean=-1", "--json"), "rho"),
         (("success", "--task", "reach_target", "--camera", "side", "--json"), "invalid choice: 'side'"),
         (("success", "--task", "reach_target", "--episodes", "0", "--json"), "integer >= 1"),
+        (("avoidance", "--task", "reach_target", "--obstacle", "box", "--obstacle-scale", "0", "--json"), "positive number"),
+        (("calibrate", "--task", "reach_target", "--modes", "none", "--json"), "guided modes"),
+        (("calibrate", "--task", "reach_target", "--rhos", "0.01,x", "--json"), "--rhos"),
     ],
 )
 def test_eval_bad_input_is_a_clear_error(checkpoint, args, message):
@@ -85,6 +88,27 @@ def test_eval_bad_input_is_a_clear_error(checkpoint, args, message):
     out = run(*args)
     assert out.returncode == 2, out.stderr[-2000:]
     assert message in json.loads(out.stdout)["error"]
+
+
+def test_calibrate_writes_each_modes_best_rho_and_avoidance_then_uses_it(checkpoint, tmp_path):
+    import shutil
+
+    ckpt = shutil.copytree(checkpoint, tmp_path / "checkpoint")
+    out = run("calibrate", "--task", "reach_target", "--checkpoint", str(ckpt), "--obstacles", "box", "--episodes", "1",
+              "--rhos", "0.02,0.005", "--write", "--json")
+    assert out.returncode == 0, out.stderr[-2000:]
+    doc = json.loads(out.stdout)
+    assert doc["seeds"] == [500] and doc["grid"] == [0.005, 0.02]
+    assert set(doc["score"]) == {"noisy@0.005", "noisy@0.02", "clean@0.005", "clean@0.02"}
+    for mode in ("noisy", "clean"):  # the best score, ties to the smaller rho
+        best = max(doc["score"][f"{mode}@{r:g}"] for r in doc["grid"])
+        assert doc["rho"][mode] == min(r for r in doc["grid"] if doc["score"][f"{mode}@{r:g}"] == best)
+    meta = json.loads((ckpt / "config.json").read_text())
+    assert meta["guidance_calibration"]["rho"] == doc["rho"] and meta["config"]["guidance"]["rho"] == doc["rho"]["clean"]
+    out = run("avoidance", "--task", "reach_target", "--checkpoint", str(ckpt), "--obstacle", "box", "--episodes", "1",
+              "--modes", "none,noisy,clean", "--json")
+    used = {r["mode"]: r["guidance"]["rho"] for r in json.loads(out.stdout)["results"]}
+    assert used["noisy"] == doc["rho"]["noisy"] and used["clean"] == doc["rho"]["clean"]
 
 
 @pytest.mark.parametrize("obs_type", ["scene", "rgb"])

@@ -309,3 +309,29 @@ def test_guidance_window_limits_which_steps_move_the_sample() -> None:
     # Until the window opens the guided member's trajectory equals the unguided one.
     assert np.allclose(res.history.a_k[6, 0], res.history.a_k[6, 1], atol=1e-5)
     assert not np.allclose(res.actions[0], res.actions[1], atol=1e-3)
+
+
+def test_a_training_run_cut_short_keeps_its_last_periodic_checkpoint(tmp_path: Path, monkeypatch) -> None:
+    from policy import dataset
+
+    eps = make_episodes()
+    cfg = small_config(task="unit")
+    steps_per_epoch = -(-len(dataset.WindowSampler(eps, visual_key="point_cloud", n_obs_steps=cfg.n_obs_steps,
+                                                   horizon=cfg.horizon, n_action_steps=cfg.n_action_steps)) // 16)
+    calls = {"n": 0}
+    real_batch = dataset.WindowSampler.batch
+
+    def batch_then_die(self, *args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] > 3 * steps_per_epoch:  # killed during the fourth epoch
+            raise KeyboardInterrupt
+        return real_batch(self, *args, **kwargs)
+
+    monkeypatch.setattr(dataset.WindowSampler, "batch", batch_then_die)
+    with pytest.raises(KeyboardInterrupt):
+        train(eps, cfg, tmp_path, epochs=6, batch_size=16, progress=False, checkpoint_every=2, fp16_weights=True)
+    meta = json.loads((tmp_path / "checkpoint" / "config.json").read_text())
+    assert meta["extra"]["training"]["epochs_done"] == 2 and meta["extra"]["training"]["epochs"] == 6
+    assert meta["weights_dtype"] == "float16"
+    model = load_model(tmp_path / "checkpoint")
+    assert model.sample(obs_batch(eps), seed=0).actions.shape == (2, cfg.horizon, cfg.action_dim)
