@@ -74,6 +74,23 @@ def build_model(episodes: Sequence[Episode], config: PolicyConfig) -> DiffusionP
     )
 
 
+ARCHITECTURE = ("obs_type", "encoder", "unet_preset", "down_dims", "prediction_type", "n_points", "image_size",
+                "n_obs_steps", "horizon", "encoder_dim", "state_dim", "action_dim")
+
+
+def _init_model(init: str | Path, config: PolicyConfig) -> DiffusionPolicyModel:
+    """The model of checkpoint ``init``, checked against ``config`` (a continued run)."""
+    from .checkpoint import load_model
+
+    model = load_model(init)
+    old, new = model.config.to_dict(), config.to_dict()
+    differ = [k for k in ARCHITECTURE if k in new and old.get(k) != new.get(k)]
+    if differ:
+        raise ValueError(f"cannot continue from {init}: its {', '.join(f'{k}={old.get(k)!r}' for k in differ)} "
+                         f"differ from this run's {', '.join(f'{k}={new.get(k)!r}' for k in differ)}")
+    return model
+
+
 def _plot_loss(log: list[dict[str, Any]], path: Path) -> None:
     import matplotlib
 
@@ -106,6 +123,7 @@ def train(
     progress: bool = True,
     threads: int | None = None,
     checkpoint_every: int = 0,
+    init: str | Path | None = None,
 ) -> Path:
     """Train a diffusion policy on ``episodes`` and write the run into ``run_dir``.
 
@@ -126,6 +144,9 @@ def train(
         threads: torch CPU threads (None = leave as is).
         checkpoint_every: also write the EMA weights to ``run_dir / "checkpoint"`` every this
             many epochs (0 = only at the end), so a run cut short keeps its progress.
+        init: start from this checkpoint's (EMA) weights and normalisers instead of a fresh
+            model (a continued run: a new warm-up and cosine schedule over ``epochs``). Its
+            architecture (obs type, encoder, U-Net, prediction type) must equal ``config``'s.
 
     Returns:
         The checkpoint folder (``run_dir / "checkpoint"``), loadable with ``load_policy``.
@@ -143,7 +164,8 @@ def train(
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
 
-    model = build_model(episodes, config).train()
+    model = build_model(episodes, config) if init is None else _init_model(init, config)
+    model.train()
     sampler = WindowSampler(
         episodes, visual_key=key, n_obs_steps=config.n_obs_steps, horizon=config.horizon,
         n_action_steps=config.n_action_steps, point_jitter=config.point_jitter, point_rot_z=config.point_rot_z,
@@ -184,6 +206,8 @@ def train(
             _plot_loss(log, run_dir / "loss.png")
     _plot_loss(log, run_dir / "loss.png")
     summary = _summary(log, epochs, batch_size, seed, lr, len(sampler), len(episodes))
+    if init is not None:
+        summary["init"] = str(init)
     return save_checkpoint(ema.model, run_dir / "checkpoint", fp16=fp16_weights, extra={"training": summary})
 
 

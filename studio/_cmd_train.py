@@ -75,7 +75,7 @@ def _train(args: argparse.Namespace) -> int:
         checkpoint = policy.train(
             episodes, config, run_dir, epochs=args.epochs, batch_size=args.batch_size, seed=args.seed,
             lr=args.lr, progress=not args.no_progress, threads=args.threads,
-            checkpoint_every=args.checkpoint_every, fp16_weights=args.fp16,
+            checkpoint_every=args.checkpoint_every, fp16_weights=args.fp16, init=args.init,
         )
     except ValueError as exc:
         raise CliError(str(exc)) from None
@@ -114,6 +114,8 @@ def register(commands: argparse._SubParsersAction, bench: argparse._SubParsersAc
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     p.add_argument("--checkpoint-every", type=int, default=10,
                    help="also write the checkpoint every this many epochs (0: only at the end)")
+    p.add_argument("--init", default=None,
+                   help="continue from this checkpoint's weights (same architecture; a new schedule over --epochs)")
     p.add_argument("--fp16", action="store_true", help="store the weights as float16 (half the size, for shipping)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     add_json_flag(p)

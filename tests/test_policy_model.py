@@ -335,3 +335,18 @@ def test_a_training_run_cut_short_keeps_its_last_periodic_checkpoint(tmp_path: P
     assert meta["weights_dtype"] == "float16"
     model = load_model(tmp_path / "checkpoint")
     assert model.sample(obs_batch(eps), seed=0).actions.shape == (2, cfg.horizon, cfg.action_dim)
+
+
+def test_a_continued_run_starts_from_the_checkpoint_and_checks_the_architecture(tmp_path: Path) -> None:
+    eps = make_episodes()
+    cfg = small_config(task="unit", prediction_type="sample")
+    first = train(eps, cfg, tmp_path / "a", epochs=15, batch_size=16, seed=0, progress=False, lr=3e-3, warmup_steps=5)
+    train(eps, cfg, tmp_path / "b", epochs=1, batch_size=16, seed=1, progress=False, lr=1e-9, init=first)
+    fresh = train(eps, cfg, tmp_path / "c", epochs=1, batch_size=16, seed=1, progress=False, lr=1e-9)
+    continued_loss = json.loads((tmp_path / "b" / "log.jsonl").read_text().splitlines()[0])["loss"]
+    fresh_loss = json.loads((tmp_path / "c" / "log.jsonl").read_text().splitlines()[0])["loss"]
+    assert continued_loss < 0.6 * fresh_loss
+    meta = json.loads((tmp_path / "b" / "checkpoint" / "config.json").read_text())
+    assert meta["extra"]["training"]["init"] == str(first)
+    with pytest.raises(ValueError, match="cannot continue from .*prediction_type='sample'"):
+        train(eps, small_config(task="unit", prediction_type="epsilon"), tmp_path / "d", epochs=1, progress=False, init=fresh)

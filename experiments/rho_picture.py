@@ -1,0 +1,84 @@
+"""The paper's Figure 8 in our workcell: executed end-effector paths over one scene for
+several rho (clean guidance), top and side views, the obstacle's bounding box drawn.
+
+    python experiments/rho_picture.py --task pour --obstacle bottle --seed 0 \
+        --rhos 0,0.003,0.01,0.03,0.1 --out docs/results/rho_paths_pour_bottle.png
+
+Every rho is one side of the same batched closed loop: same scene, same noise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pybullet as p  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--task", default="pour")
+    ap.add_argument("--checkpoint", default=None)
+    ap.add_argument("--obstacle", default="bottle")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--rhos", default="0,0.003,0.01,0.03,0.1")
+    ap.add_argument("--q-star", type=float, default=None)
+    ap.add_argument("--out", required=True)
+    args = ap.parse_args()
+
+    import torch
+
+    from policy import load_model
+    from sim import Env, ObstacleRequest
+    from studio.evaluation import default_checkpoint
+    from studio.rollout import ClosedLoop
+
+    torch.set_num_threads(1)
+    ckpt = args.checkpoint or str(default_checkpoint(args.task))
+    model = load_model(ckpt)
+    rhos = [float(r) for r in args.rhos.split(",")]
+    extra = {"q_star": args.q_star} if args.q_star is not None else {}
+    params = [model.config.guidance.replace(mode="clean" if r > 0 else "none", rho=r, **extra) for r in rhos]
+    envs = [Env(args.task, n_points=model.config.n_points) for _ in rhos]
+    loop = ClosedLoop(model, envs, guidance=params, record_history=False)
+    loop.reset(args.seed, obstacles=[ObstacleRequest.parse(args.obstacle)], noise_seed=args.seed)
+    env = envs[0]
+    body = next(o.body for o in env.objects.values() if o.role == "obstacle")
+    lo, hi = (np.asarray(v) for v in p.getAABB(body, physicsClientId=env.cid))  # where it stood at the start
+    figures = loop.run(envs[0].max_steps)
+
+    fig, (top, side) = plt.subplots(1, 2, figsize=(10, 4))
+    for ax, (i, j), name in ((top, (0, 1), "top view (x, y)"), (side, (0, 2), "side view (x, z)")):
+        ax.add_patch(plt.Rectangle((lo[i], lo[j]), hi[i] - lo[i], hi[j] - lo[j], color="0.6", alpha=0.5, label=args.obstacle))
+        for r, s, f in zip(rhos, loop.sides, figures):
+            trail = np.asarray(s.trail)
+            tag = "unguided" if r == 0 else f"rho={r:g}"
+            outcome = ("success" if f.success else "fail") + (", collision" if f.collisions else "")
+            ax.plot(trail[:, i], trail[:, j], lw=1.5, label=f"{tag} ({outcome})")
+        ax.set_title(name)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)" if j == 1 else "z (m)")
+    top.legend(fontsize=7, loc="best")
+    fig.suptitle(f"{args.task}, seed {args.seed}: clean guidance, executed end-effector paths")
+    fig.tight_layout()
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(args.out, dpi=110)
+    record = {"task": args.task, "checkpoint": ckpt, "obstacle": args.obstacle, "seed": args.seed,
+              "sides": [{"rho": r, "success": bool(f.success), "collision_steps": f.collisions,
+                         "min_clearance": None if not np.isfinite(f.min_clearance) else round(float(f.min_clearance), 4)}
+                        for r, f in zip(rhos, figures)]}
+    Path(args.out).with_suffix(".json").write_text(json.dumps(record, indent=2))
+    print(json.dumps(record))
+    for e in envs:
+        e.close()
+
+
+if __name__ == "__main__":
+    main()

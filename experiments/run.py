@@ -1,0 +1,104 @@
+"""Run the evidence experiments (issue 8) as `lan-o3dp` commands, one JSON file each.
+
+    python experiments/run.py pour            # every command of one group, skipping finished ones
+    python experiments/run.py --list          # the groups and their commands
+
+Each command writes its JSON document to docs/results/<name>.json (stderr to
+runs/experiments/<name>.err); a finished file is never re-run, so an interrupted group
+resumes where it stopped. The commands are the record: docs/results.md quotes them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "docs" / "results"
+LOGS = ROOT / "runs" / "experiments"
+CLI = str(ROOT / ".venv" / "bin" / "lan-o3dp")
+
+OBSTACLES = ("bottle", "box", "kettle", "phone", "laptop")  # the paper's five
+EVAL_EPISODES = 20  # seeds 0..19 (evaluation); calibration uses 500+, demonstrations 1000+
+RHO_GRID = "0.003,0.01,0.03,0.1"
+
+
+def ckpt(task: str) -> str:
+    return f"runs/train/{task}/checkpoint"
+
+
+def task_group(task: str, obstacles: tuple[str, ...], calib_episodes: int = 4) -> list[tuple[str, str]]:
+    c = ckpt(task)
+    cmds = [
+        (f"{task}_success", f"eval success --task {task} --checkpoint {c} --episodes {EVAL_EPISODES} --json"),
+        (f"{task}_calibrate", f"eval calibrate --task {task} --checkpoint {c} --obstacles {','.join(obstacles)} "
+                              f"--episodes {calib_episodes} --rhos {RHO_GRID} --write --json"),
+    ]
+    for o in obstacles:
+        cmds.append((f"{task}_avoid_{o}", f"eval avoidance --task {task} --checkpoint {c} --obstacle {o} "
+                                          f"--episodes {EVAL_EPISODES} --modes none,noisy,clean --json"))
+    return cmds
+
+
+def pour_extra() -> list[tuple[str, str]]:
+    c = ckpt("pour")
+    cmds = []
+    for o in ("bottle", "kettle", "laptop"):  # the last-step ablation where unguided runs collide
+        cmds.append((f"pour_avoid_{o}_no_last_step", f"eval avoidance --task pour --checkpoint {c} --obstacle {o} "
+                                                     f"--episodes {EVAL_EPISODES} --modes none,noisy,clean --no-last-step --json"))
+    for cam in ("front_left", "front_right"):
+        cmds.append((f"pour_success_camera_{cam}", f"eval success --task pour --checkpoint {c} --camera {cam} --episodes {EVAL_EPISODES} --json"))
+    for pert in ("clutter", "similar", "instance"):
+        cmds.append((f"pour_success_{pert}", f"eval success --task pour --checkpoint {c} --perturb {pert} --episodes {EVAL_EPISODES} --json"))
+    return cmds
+
+
+GROUPS = {
+    "pour": lambda: task_group("pour", OBSTACLES),
+    "pour_extra": pour_extra,
+    "brush": lambda: task_group("brush", ("bottle", "kettle")),
+    "tape_to_drawer": lambda: task_group("tape_to_drawer", ("bottle", "kettle")),
+}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("groups", nargs="*")
+    ap.add_argument("--list", action="store_true")
+    ap.add_argument("--workers", type=int, default=1)
+    args = ap.parse_args()
+    if args.list:
+        for g, make in GROUPS.items():
+            print(f"[{g}]")
+            for name, cmd in make():
+                print(f"  {name}: lan-o3dp {cmd}")
+        return 0
+    OUT.mkdir(parents=True, exist_ok=True)
+    LOGS.mkdir(parents=True, exist_ok=True)
+    for g in args.groups:
+        if g not in GROUPS:
+            sys.exit(f"unknown group {g!r}; groups: {', '.join(GROUPS)}")
+        for name, cmd in GROUPS[g]():
+            target = OUT / f"{name}.json"
+            if target.exists():
+                continue
+            full = [CLI, *shlex.split(cmd), "--workers", str(args.workers)]
+            t0 = time.time()
+            with (LOGS / f"{name}.err").open("w") as err:
+                out = subprocess.run(full, cwd=ROOT, stdout=subprocess.PIPE, stderr=err, text=True)
+            if out.returncode != 0:
+                print(f"{name}: exit {out.returncode} (see {LOGS / (name + '.err')})", flush=True)
+                continue
+            tmp = target.with_suffix(".tmp")
+            tmp.write_text(out.stdout)
+            tmp.replace(target)
+            print(f"{name}: {time.time() - t0:.0f} s", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
