@@ -23,12 +23,16 @@ LOGS = ROOT / "runs" / "experiments"
 CLI = str(ROOT / ".venv" / "bin" / "lan-o3dp")
 
 OBSTACLES = ("bottle", "box", "kettle", "phone", "laptop")  # the paper's five
-EVAL_EPISODES = 20  # seeds 0..19 (evaluation); calibration uses 500+, demonstrations 1000+
-RHO_GRID = "0.003,0.01,0.03,0.1"
+EVAL_EPISODES = 20  # success: seeds 0..19 (evaluation); calibration uses 500+, demonstrations 1000+
+AVOID_EPISODES = 10  # per obstacle setting, seeds 0..9 (the paper ran 5 trials a setting)
+RHO_GRID = "0.01,0.03,0.1,0.3"
+# The run each task's evaluation uses (its checkpoint ships as studio/checkpoints/<task>/).
+RUNS = {"pour": "runs/train/pour_cont", "brush": "runs/train/brush", "tape_to_drawer": "runs/train/tape_to_drawer",
+        "bottle_upright": "runs/train/bottle_upright"}
 
 
 def ckpt(task: str) -> str:
-    return f"runs/train/{task}/checkpoint"
+    return f"{RUNS[task]}/checkpoint"
 
 
 def task_group(task: str, obstacles: tuple[str, ...], calib_episodes: int = 4) -> list[tuple[str, str]]:
@@ -40,7 +44,7 @@ def task_group(task: str, obstacles: tuple[str, ...], calib_episodes: int = 4) -
     ]
     for o in obstacles:
         cmds.append((f"{task}_avoid_{o}", f"eval avoidance --task {task} --checkpoint {c} --obstacle {o} "
-                                          f"--episodes {EVAL_EPISODES} --modes none,noisy,clean --json"))
+                                          f"--episodes {AVOID_EPISODES} --modes none,noisy,clean --json"))
     return cmds
 
 
@@ -49,7 +53,7 @@ def pour_extra() -> list[tuple[str, str]]:
     cmds = []
     for o in ("bottle", "kettle", "laptop"):  # the last-step ablation where unguided runs collide
         cmds.append((f"pour_avoid_{o}_no_last_step", f"eval avoidance --task pour --checkpoint {c} --obstacle {o} "
-                                                     f"--episodes {EVAL_EPISODES} --modes none,noisy,clean --no-last-step --json"))
+                                                     f"--episodes {AVOID_EPISODES} --modes none,noisy,clean --no-last-step --json"))
     for cam in ("front_left", "front_right"):
         cmds.append((f"pour_success_camera_{cam}", f"eval success --task pour --checkpoint {c} --camera {cam} --episodes {EVAL_EPISODES} --json"))
     for pert in ("clutter", "similar", "instance"):
@@ -62,6 +66,8 @@ GROUPS = {
     "pour_extra": pour_extra,
     "brush": lambda: task_group("brush", ("bottle", "kettle")),
     "tape_to_drawer": lambda: task_group("tape_to_drawer", ("bottle", "kettle")),
+    "bottle_upright": lambda: [("bottle_upright_success", f"eval success --task bottle_upright --checkpoint {ckpt('bottle_upright')} "
+                                                         f"--episodes {EVAL_EPISODES} --json")],
 }
 
 

@@ -145,21 +145,27 @@ def calibrate_report(spec: EvalSpec, obstacles: Sequence[str], rhos: Sequence[fl
     """
     members = [(m, float(r)) for m in spec.modes for r in rhos]
     common = spec.guidance[0] if spec.guidance else {}
-    scores = {f"{m}@{r:g}": [] for m, r in members}
+    records: dict[str, list[dict[str, Any]]] = {f"{m}@{r:g}": [] for m, r in members}
     for obstacle in obstacles:
         sub = replace(spec, obstacle=obstacle, modes=tuple(m for m, _ in members),
                       guidance=tuple({**common, "rho": r} for _, r in members))
         for recs in run_episodes(sub, seeds, workers=workers):
             for (m, r), rec in zip(members, recs):
-                scores[f"{m}@{r:g}"].append(rec["success"] and rec["collision_free"])
-    table = {key: sum(v) / max(len(v), 1) for key, v in scores.items()}
+                records[f"{m}@{r:g}"].append(rec)
+
+    def rate(key: str, pick) -> float:
+        return sum(bool(pick(rec)) for rec in records[key]) / max(len(records[key]), 1)
+
+    table = {key: rate(key, lambda rec: rec["success"] and rec["collision_free"]) for key in records}
+    parts = {key: {"success": rate(key, lambda rec: rec["success"]),
+                   "collision_free": rate(key, lambda rec: rec["collision_free"])} for key in records}
     best = {}
     for mode in spec.modes:
         ranked = sorted(rhos, key=lambda r: (-table[f"{mode}@{float(r):g}"], r))
         best[mode] = float(ranked[0])
     return {"task": spec.task, "checkpoint": spec.checkpoint, "obstacles": list(obstacles),
             "obstacle_scale": spec.obstacle_scale, "seeds": [int(s) for s in seeds], "grid": [float(r) for r in rhos],
-            "guidance": common, "score": table, "rho": best}
+            "guidance": common, "score": table, "rates": parts, "rho": best}
 
 
 def default_checkpoint(task: str) -> Path | None:
