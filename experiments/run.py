@@ -24,6 +24,7 @@ CLI = str(ROOT / ".venv" / "bin" / "lan-o3dp")
 
 OBSTACLES = ("bottle", "box", "kettle", "phone", "laptop")  # the paper's five
 EVAL_EPISODES = 20  # success: seeds 0..19 (evaluation); calibration uses 500+, demonstrations 1000+
+GEN_EPISODES = 10  # per generalisation condition (seeds 0..9)
 AVOID_EPISODES = 10  # per obstacle setting, seeds 0..9 (the paper ran 5 trials a setting)
 RHO_GRID = "0.01,0.03,0.1,0.3"
 # The run each task's evaluation uses (its checkpoint ships as studio/checkpoints/<task>/).
@@ -42,6 +43,9 @@ def task_group(task: str, obstacles: tuple[str, ...], calib_episodes: int = 4) -
         (f"{task}_calibrate", f"eval calibrate --task {task} --checkpoint {c} --obstacles {','.join(obstacles)} "
                               f"--episodes {calib_episodes} --rhos {RHO_GRID} --write --json"),
     ]
+    if task == "pour":  # the safety distance: Q* = 0.20 m against the default 0.10 m, same seeds and grid
+        cmds.append((f"{task}_calibrate_q020", f"eval calibrate --task {task} --checkpoint {c} --obstacles {','.join(obstacles)} "
+                                               f"--episodes {calib_episodes} --rhos {RHO_GRID} --q-star 0.2 --json"))
     for o in obstacles:
         cmds.append((f"{task}_avoid_{o}", f"eval avoidance --task {task} --checkpoint {c} --obstacle {o} "
                                           f"--episodes {AVOID_EPISODES} --modes none,noisy,clean --json"))
@@ -51,13 +55,18 @@ def task_group(task: str, obstacles: tuple[str, ...], calib_episodes: int = 4) -
 def pour_extra() -> list[tuple[str, str]]:
     c = ckpt("pour")
     cmds = []
-    for o in ("bottle", "kettle", "laptop"):  # the last-step ablation where unguided runs collide
-        cmds.append((f"pour_avoid_{o}_no_last_step", f"eval avoidance --task pour --checkpoint {c} --obstacle {o} "
-                                                     f"--episodes {AVOID_EPISODES} --modes none,noisy,clean --no-last-step --json"))
+    # Guidance where it measurably acts (Q* = 0.20 m, rho from pour_calibrate_q020's collision-free
+    # rates), with and without guidance on the final denoising step (the paper's ablation).
+    q = "--q-star 0.2 --rho noisy=0.03,clean=0.03"
+    for o in ("bottle", "kettle"):
+        cmds.append((f"pour_q020_avoid_{o}", f"eval avoidance --task pour --checkpoint {c} --obstacle {o} "
+                                            f"--episodes {AVOID_EPISODES} --modes none,noisy,clean {q} --json"))
+        cmds.append((f"pour_q020_avoid_{o}_no_last_step", f"eval avoidance --task pour --checkpoint {c} --obstacle {o} "
+                                                         f"--episodes {AVOID_EPISODES} --modes none,noisy,clean {q} --no-last-step --json"))
     for cam in ("front_left", "front_right"):
-        cmds.append((f"pour_success_camera_{cam}", f"eval success --task pour --checkpoint {c} --camera {cam} --episodes {EVAL_EPISODES} --json"))
+        cmds.append((f"pour_success_camera_{cam}", f"eval success --task pour --checkpoint {c} --camera {cam} --episodes {GEN_EPISODES} --json"))
     for pert in ("clutter", "similar", "instance"):
-        cmds.append((f"pour_success_{pert}", f"eval success --task pour --checkpoint {c} --perturb {pert} --episodes {EVAL_EPISODES} --json"))
+        cmds.append((f"pour_success_{pert}", f"eval success --task pour --checkpoint {c} --perturb {pert} --episodes {GEN_EPISODES} --json"))
     return cmds
 
 

@@ -161,16 +161,21 @@ def calibrated_rho(meta: dict[str, Any]) -> dict[str, float]:
 def write_guidance_calibration(path: str | Path, calibration: dict[str, Any]) -> Path:
     """Record ``calibration`` (with a ``rho`` table per mode) in the checkpoint's ``config.json``.
 
-    The clean mode's rho also becomes the checkpoint's default guidance (what the studio's
-    guided side starts from). The file is replaced atomically; the weights are untouched.
+    The clean mode's rho, and the guidance settings the calibration ran with (its
+    ``guidance`` mapping, e.g. ``q_star``), become the checkpoint's default guidance (what
+    evaluation and the studio's guided side start from). The file is replaced atomically;
+    the weights are untouched.
     """
+    from .config import GuidanceParams
+
     directory = _resolve(path)
     meta = read_checkpoint_config(directory)
     meta["guidance_calibration"] = calibration
+    guidance = dict(meta["config"]["guidance"], **calibration.get("guidance", {}))
     clean = calibration.get("rho", {}).get("clean")
     if clean is not None:
-        meta["config"]["guidance"]["rho"] = float(clean)
-        meta["guidance"] = meta["config"]["guidance"]
+        guidance["rho"] = float(clean)
+    meta["config"]["guidance"] = meta["guidance"] = GuidanceParams.from_dict(guidance).to_dict()
     tmp = directory / (CONFIG_FILE + ".tmp")
     tmp.write_text(json.dumps(meta, indent=2))
     tmp.replace(directory / CONFIG_FILE)

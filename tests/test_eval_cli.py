@@ -95,7 +95,7 @@ def test_calibrate_writes_each_modes_best_rho_and_avoidance_then_uses_it(checkpo
 
     ckpt = shutil.copytree(checkpoint, tmp_path / "checkpoint")
     out = run("calibrate", "--task", "reach_target", "--checkpoint", str(ckpt), "--obstacles", "box", "--episodes", "1",
-              "--rhos", "0.02,0.005", "--write", "--json")
+              "--rhos", "0.02,0.005", "--q-star", "0.2", "--write", "--json")
     assert out.returncode == 0, out.stderr[-2000:]
     doc = json.loads(out.stdout)
     assert doc["seeds"] == [500] and doc["grid"] == [0.005, 0.02]
@@ -105,10 +105,12 @@ def test_calibrate_writes_each_modes_best_rho_and_avoidance_then_uses_it(checkpo
         assert doc["rho"][mode] == min(r for r in doc["grid"] if doc["score"][f"{mode}@{r:g}"] == best)
     meta = json.loads((ckpt / "config.json").read_text())
     assert meta["guidance_calibration"]["rho"] == doc["rho"] and meta["config"]["guidance"]["rho"] == doc["rho"]["clean"]
+    assert meta["config"]["guidance"]["q_star"] == 0.2  # the setting it was calibrated at becomes the default
     out = run("avoidance", "--task", "reach_target", "--checkpoint", str(ckpt), "--obstacle", "box", "--episodes", "1",
               "--modes", "none,noisy,clean", "--json")
-    used = {r["mode"]: r["guidance"]["rho"] for r in json.loads(out.stdout)["results"]}
-    assert used["noisy"] == doc["rho"]["noisy"] and used["clean"] == doc["rho"]["clean"]
+    used = {r["mode"]: r["guidance"] for r in json.loads(out.stdout)["results"]}
+    assert used["noisy"]["rho"] == doc["rho"]["noisy"] and used["clean"]["rho"] == doc["rho"]["clean"]
+    assert used["clean"]["q_star"] == 0.2
 
 
 @pytest.mark.parametrize("obs_type", ["scene", "rgb"])

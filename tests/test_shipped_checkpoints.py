@@ -1,0 +1,61 @@
+"""The shipped policies (studio/checkpoints/<task>/): each loads through the skill registry
+and solves one seeded evaluation scene with clean guidance around an obstacle, within the
+checkpoint size limit. Random weights fail these scenes (tests/test_sim.py shows random
+actions fail every task; an untrained policy spills or wanders)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from studio.skills import CHECKPOINT_ROOT, SKILLS
+
+# task -> (evaluation seed, obstacle) where the shipped policy's clean-guided episode succeeded
+# without collision in docs/results (the test replays that scene).
+SCENES = {
+    "pour": (1, "laptop"),
+}
+
+SHIPPED = sorted(d.name for d in CHECKPOINT_ROOT.iterdir() if any(d.glob("*.safetensors"))) if CHECKPOINT_ROOT.is_dir() else []
+
+
+def test_every_shipped_checkpoint_has_a_scene_here_and_a_skill():
+    assert set(SHIPPED) == set(SCENES), "add the new checkpoint's evaluation scene to SCENES"
+    for task in SHIPPED:
+        assert any(s.task == task and s.checkpoint == CHECKPOINT_ROOT / task for s in SKILLS.values())
+
+
+@pytest.mark.parametrize("task", SHIPPED)
+def test_shipped_checkpoint_is_small_calibrated_and_trained_on_its_task(task):
+    folder = CHECKPOINT_ROOT / task
+    assert sum(f.stat().st_size for f in folder.iterdir()) <= 15 * 2**20
+    meta = json.loads((folder / "config.json").read_text())
+    assert meta["task"] == task and meta["extra"]["training"]["epochs_done"] == meta["extra"]["training"]["epochs"]
+    assert set(meta["guidance_calibration"]["rho"]) == {"noisy", "clean"}
+
+
+@pytest.mark.parametrize("task", SHIPPED)
+def test_shipped_checkpoint_solves_a_guided_scene(task):
+    import torch
+
+    from policy import load_model
+    from sim import Env, ObstacleRequest
+    from studio.evaluation import default_checkpoint, member_guidance
+    from studio.rollout import ClosedLoop
+
+    torch.set_num_threads(1)
+    seed, obstacle = SCENES[task]
+    model = load_model(default_checkpoint(task))
+    modes = ["none", "noisy", "clean"]  # the evaluation's batch, so the scene replays as evaluated
+    params = member_guidance(model.config.guidance, model.calibrated_rho, modes, [{}] * 3)
+    envs = [Env(task, n_points=model.config.n_points) for _ in modes]
+    try:
+        loop = ClosedLoop(model, envs, guidance=params, record_history=False)
+        loop.reset(seed, obstacles=[ObstacleRequest.parse(obstacle)], noise_seed=seed)
+        fig = loop.run(envs[0].max_steps)[-1]
+    finally:
+        for env in envs:
+            env.close()
+    assert fig.success, f"{task} seed {seed}: {fig.reason or 'ran out of steps'}"
+    assert fig.collisions == 0
