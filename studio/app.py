@@ -63,6 +63,7 @@ class Studio:
         token: the control token (default ``LAN_O3DP_TOKEN`` or a generated one).
         env_factory: ``task -> sim.Env`` (tests pass small images).
         policy_config: config of the untrained fallback policy (tests pass a tiny one).
+        shipped: run the task's shipped checkpoint when there is one (tests pass False).
         teleop: include the teleop modules when present.
         scene_hz: scene update rate (viser sends in 60 Hz windows; keep 20..60).
         quiet: no HTTP access log (the benchmark's stdout holds one JSON document).
@@ -78,6 +79,7 @@ class Studio:
         token: str | None = None,
         env_factory: Callable[[str], Any] | None = None,
         policy_config: Any = None,
+        shipped: bool = True,
         teleop: bool = True,
         scene_hz: float = 30.0,
         demos_root: Path = DEMOS_ROOT,
@@ -94,7 +96,8 @@ class Studio:
         self.token = token or make_token()
         self.check_token = make_check_token(self.token)
         self.demos_root = Path(demos_root)
-        self.state = StudioState(task, env_factory=env_factory or default_env_factory(), policy_config=policy_config)
+        self.state = StudioState(task, env_factory=env_factory or default_env_factory(), policy_config=policy_config,
+                                 shipped=shipped)
         self.runner = Runner(self.state)
         with contextlib.redirect_stdout(sys.stderr):  # viser prints a banner; ours has the URLs to use
             self.server = viser.ViserServer(host=host, port=port, verbose=False)

@@ -65,12 +65,13 @@ def untrained_model(config: PolicyConfig, home_state: np.ndarray, *, seed: int =
     return model.eval()
 
 
-def task_model(task: str, home_state: np.ndarray, *, config: PolicyConfig | None = None) -> tuple[DiffusionPolicyModel, PolicySource]:
-    """The model for ``task``: its shipped checkpoint when there is one, else an untrained one."""
+def task_model(task: str, home_state: np.ndarray, *, config: PolicyConfig | None = None,
+               shipped: bool = True) -> tuple[DiffusionPolicyModel, PolicySource]:
+    """The model for ``task``: its shipped checkpoint when there is one (and ``shipped``), else an untrained one."""
     from studio.skills import SKILLS
 
     for skill in SKILLS.values():
-        if skill.task == task and skill.checkpoint is not None:
+        if shipped and skill.task == task and skill.checkpoint is not None:
             return load_model(skill.checkpoint), PolicySource(f"checkpoint {skill.checkpoint.name}/", skill.checkpoint, False)
     cfg = config or PolicyConfig(task=task)
     return untrained_model(cfg, home_state), PolicySource(
@@ -130,13 +131,16 @@ class StudioState:
         task: the simulator task of both sides.
         env_factory: ``task -> sim.Env`` (the studio passes small-image envs in tests).
         policy_config: config for the untrained fallback policy (tiny in tests).
+        shipped: run the task's shipped checkpoint when there is one (False: always the
+            untrained fallback, as the interface tests do).
     """
 
     def __init__(self, task: str, *, env_factory: Callable[[str], Any], policy_config: PolicyConfig | None = None,
-                 seed: int = 0, obstacles: tuple[str, ...] = ("box",)) -> None:
+                 seed: int = 0, obstacles: tuple[str, ...] = ("box",), shipped: bool = True) -> None:
         self.lock = threading.RLock()
         self.env_factory = env_factory
         self.policy_config = policy_config
+        self.shipped = shipped
         self.seed = seed
         self.obstacles: list[Any] = list(obstacles)
         self.plan: dict[str, Any] | None = None
@@ -155,7 +159,7 @@ class StudioState:
     def _build(self, task: str) -> None:
         envs = [self.env_factory(task) for _ in SIDE_LABELS]
         envs[0].reset(self.seed)
-        model, source = task_model(task, envs[0].robot.state().vector, config=self.policy_config)
+        model, source = task_model(task, envs[0].robot.state().vector, config=self.policy_config, shipped=self.shipped)
         default = model.config.guidance if model.config.guidance.mode != "none" else GuidanceParams()
         self.source = source
         self.loop = ClosedLoop(model, envs, guidance=[default, default.replace(mode="none")], seed=self.seed)
@@ -213,7 +217,7 @@ class StudioState:
         with self.lock:
             if seed is not None:
                 self.seed = int(seed)
-            if self.source.untrained:  # a checkpoint may have appeared since
+            if self.source.untrained and self.shipped:  # a checkpoint may have appeared since
                 from studio.skills import SKILLS
 
                 if any(s.task == self.task and s.checkpoint is not None for s in SKILLS.values()):

@@ -59,3 +59,18 @@ def test_shipped_checkpoint_solves_a_guided_scene(task):
             env.close()
     assert fig.success, f"{task} seed {seed}: {fig.reason or 'ran out of steps'}"
     assert fig.collisions == 0
+
+
+@pytest.mark.parametrize("task", SHIPPED)
+def test_the_studio_runs_the_shipped_checkpoint_by_default(task):
+    from studio.app import default_env_factory
+    from studio.state import StudioState
+
+    state = StudioState(task, env_factory=default_env_factory(n_points=256, image_size=(64, 64)))
+    try:
+        assert not state.source.untrained and state.source.checkpoint == CHECKPOINT_ROOT / task
+        assert state.loop.model.calibrated_rho == json.loads((CHECKPOINT_ROOT / task / "config.json").read_text())[
+            "guidance_calibration"]["rho"]
+    finally:
+        for env in state.loop.envs:
+            env.close()

@@ -21,7 +21,7 @@ TINY = PolicyConfig(task="pour", unet_preset="micro", n_points=64, encoder_dim=1
 
 @pytest.fixture(scope="module")
 def studio():
-    s = Studio("pour", port=free_port(), api_port=free_port(), token=TOKEN, teleop=False, policy_config=TINY,
+    s = Studio("pour", port=free_port(), api_port=free_port(), token=TOKEN, teleop=False, policy_config=TINY, shipped=False,
                env_factory=default_env_factory(n_points=64, image_size=(64, 64)), scene_hz=20)
     s.state.set_guidance(s.state.guidance.replace(steps=4))
     yield s
@@ -242,7 +242,7 @@ def test_teleop_is_included_refuses_without_token_and_collect_mode_shows_its_arm
         pytest.skip("the teleop modules are not there yet")
     from starlette.websockets import WebSocketDisconnect
 
-    s = Studio("pour", port=free_port(), api_port=free_port(), token=TOKEN, teleop=True, policy_config=TINY,
+    s = Studio("pour", port=free_port(), api_port=free_port(), token=TOKEN, teleop=True, policy_config=TINY, shipped=False,
                env_factory=default_env_factory(n_points=64, image_size=(64, 64)), scene_hz=20, quiet=True)
     try:
         assert s.teleop is not None and "/ws/teleop" in {getattr(r, "path", "") for r in s.api.routes}

@@ -24,7 +24,7 @@ TINY = PolicyConfig(task="pour", unet_preset="micro", n_points=64, encoder_dim=1
 def studio():
     if not os.path.exists(CHROMIUM):
         pytest.skip(f"Debian's Chromium is not installed at {CHROMIUM}")
-    s = Studio("pour", port=free_port(), api_port=free_port(), token=TOKEN, teleop=False, policy_config=TINY,
+    s = Studio("pour", port=free_port(), api_port=free_port(), token=TOKEN, teleop=False, policy_config=TINY, shipped=False,
                env_factory=default_env_factory(n_points=64, image_size=(64, 64)), scene_hz=10)
     s.state.set_guidance(s.state.guidance.replace(steps=4))
     s.start_background()
