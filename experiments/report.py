@@ -47,66 +47,81 @@ def generalisation_table() -> None:
         print(f"| {label} | {doc['episodes']} | {pct(doc['success_rate'])} |" if doc else f"| {label} | - | not run |")
 
 
-def avoidance_rows(suffix: str = "") -> list[tuple[str, str, dict]]:
+def avoidance_rows(prefix: str = "", suffix: str = "", tasks=("pour", "brush", "tape_to_drawer")) -> list[tuple[str, str, dict]]:
     rows = []
-    for task in ("pour", "brush", "tape_to_drawer"):
+    for task in tasks:
         for o in OBSTACLES:
-            doc = load(f"{task}_avoid_{o}{suffix}")
+            doc = load(f"{task}_{prefix}avoid_{o}{suffix}")
             if doc:
                 rows.append((task, o, {r["mode"]: r for r in doc["results"]}))
     return rows
 
 
-def avoidance_table(suffix: str = "", plot: str = "avoidance.png", title: str = "") -> None:
-    rows = avoidance_rows(suffix)
-    print("| task | obstacle | mode | rho (m) | success | collision-free | success and collision-free |\n|---|---|---|---|---|---|---|")
+def avoidance_table(rows: list[tuple[str, str, dict]], plot: str, title: str) -> None:
+    print("| task | obstacle | mode | rho (m) | Q* (m) | success | collision-free | success and collision-free |\n"
+          "|---|---|---|---|---|---|---|---|")
     for task, o, by_mode in rows:
         for m in MODES:
             r = by_mode.get(m)
             if r:
                 rho = "" if m == "none" else f"{r['guidance']['rho']:g}"
-                print(f"| {task} | {o} | {m} | {rho} | {pct(r['success'])} | {pct(r['collision_free'])} | "
+                q = "" if m == "none" else f"{r['guidance']['q_star']:g}"
+                print(f"| {task} | {o} | {m} | {rho} | {q} | {pct(r['success'])} | {pct(r['collision_free'])} | "
                       f"**{pct(r['success_and_collision_free'])}** |")
-    if rows:
-        means = {m: sum(b[m]["success_and_collision_free"] for _, _, b in rows if m in b) / len(rows) for m in MODES}
-        print(f"| mean over {len(rows)} settings | | | | | | none {pct(means['none'])}, noisy {pct(means['noisy'])}, "
-              f"clean {pct(means['clean'])} |")
-        fig, ax = plt.subplots(figsize=(max(6, 1.1 * len(rows)), 3.2))
-        width = 0.27
+    if not rows:
+        return
+    for key in ("collision_free", "success_and_collision_free"):
+        means = {m: sum(b[m][key] for _, _, b in rows if m in b) / len(rows) for m in MODES}
+        print(f"| mean over {len(rows)} settings | | | | | | {key.replace('_', ' ')} | "
+              + ", ".join(f"{m} {pct(means[m])}" for m in MODES) + " |")
+    fig, axs = plt.subplots(1, 2, figsize=(max(8, 2.0 * len(rows)), 3.4), sharey=True)
+    width = 0.27
+    for ax, key in zip(axs, ("collision_free", "success_and_collision_free")):
         for j, m in enumerate(MODES):
-            ax.bar([i + (j - 1) * width for i in range(len(rows))],
-                   [b[m]["success_and_collision_free"] for _, _, b in rows], width, label=m)
-        ax.set_xticks(range(len(rows)), [f"{t}\n{o}" for t, o, _ in rows], fontsize=8)
-        ax.set_ylabel("success and collision-free")
+            ax.bar([i + (j - 1) * width for i in range(len(rows))], [b[m][key] for _, _, b in rows], width, label=m)
+        ax.set_xticks(range(len(rows)), [f"{t}\n{o}" for t, o, _ in rows], fontsize=7)
+        ax.set_title(key.replace("_", " "), fontsize=9)
         ax.set_ylim(0, 1.05)
-        ax.set_title(title or "obstacle avoidance, 20 evaluation episodes per setting")
-        ax.legend(fontsize=8)
-        fig.tight_layout()
-        fig.savefig(RESULTS / plot, dpi=110)
-        plt.close(fig)
+    axs[0].legend(fontsize=7)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(RESULTS / plot, dpi=110)
+    plt.close(fig)
 
 
 def rho_sweep() -> None:
     fig, ax = plt.subplots(figsize=(5, 3.2))
     found = False
-    for task in ("pour", "brush", "tape_to_drawer"):
-        doc = load(f"{task}_calibrate")
+    for name in ("pour_calibrate", "pour_calibrate_q020", "brush_calibrate", "tape_to_drawer_calibrate"):
+        doc = load(name)
         if not doc:
             continue
         found = True
-        print(f"\n{task}: calibration seeds {doc['seeds'][0]}..{doc['seeds'][-1]}, obstacles {', '.join(doc['obstacles'])}; "
-              f"best rho {doc['rho']}\n")
+        q = doc["guidance"].get("q_star", 0.1)
+        task = doc["task"]
+        print(f"\n`{name}`: {task}, Q* = {q:g} m, calibration seeds {doc['seeds'][0]}..{doc['seeds'][-1]}, "
+              f"obstacles {', '.join(doc['obstacles'])}; best rho {doc['rho']}. Cells: success and collision-free"
+              + (" (success / collision-free)" if "rates" in doc else "") + "\n")
         print("| rho (m) | " + " | ".join(m for m in doc["rho"]) + " |\n|---|" + "---|" * len(doc["rho"]))
         for r in doc["grid"]:
-            print(f"| {r:g} | " + " | ".join(pct(doc["score"][f"{m}@{r:g}"]) for m in doc["rho"]) + " |")
+            cells = []
+            for m in doc["rho"]:
+                key = f"{m}@{r:g}"
+                cell = pct(doc["score"][key])
+                if "rates" in doc:
+                    cell += f" ({pct(doc['rates'][key]['success'])} / {pct(doc['rates'][key]['collision_free'])})"
+                cells.append(cell)
+            print(f"| {r:g} | " + " | ".join(cells) + " |")
         for m in doc["rho"]:
-            ax.plot(doc["grid"], [doc["score"][f"{m}@{r:g}"] for r in doc["grid"]], marker="o", label=f"{task} {m}")
+            if "rates" in doc:
+                ax.plot(doc["grid"], [doc["rates"][f"{m}@{r:g}"]["collision_free"] for r in doc["grid"]], marker="o",
+                        label=f"{task} {m}, Q*={q:g}")
     if found:
         ax.set_xscale("log")
         ax.set_xlabel("rho (m)")
-        ax.set_ylabel("success and collision-free")
+        ax.set_ylabel("collision-free")
         ax.set_ylim(0, 1.05)
-        ax.set_title("rho sweep (calibration seeds)")
+        ax.set_title("rho sweep on calibration seeds: collision-free rate", fontsize=9)
         ax.legend(fontsize=7)
         fig.tight_layout()
         fig.savefig(RESULTS / "rho_sweep.png", dpi=110)
@@ -132,10 +147,11 @@ if __name__ == "__main__":
     success_table()
     print("\n## generalisation\n")
     generalisation_table()
-    print("\n## avoidance\n")
-    avoidance_table()
-    print("\n## avoidance without the last step's guidance\n")
-    avoidance_table("_no_last_step", "last_step.png", "without guidance on the final denoising step")
+    print("\n## avoidance (calibrated settings)\n")
+    avoidance_table(avoidance_rows(), "avoidance.png", "calibrated rho, Q* = 0.10 m; 10 evaluation episodes per setting")
+    print("\n## pour at Q* = 0.20 m, with and without the last step's guidance\n")
+    both = avoidance_rows("q020_", "", ("pour",)) + [(t, o + " w/o last", b) for t, o, b in avoidance_rows("q020_", "_no_last_step", ("pour",))]
+    avoidance_table(both, "last_step.png", "pour, Q* = 0.20 m, rho = 0.03 m: with and without guidance on the final step")
     print("\n## rho sweep")
     rho_sweep()
     print("\n## latency")
