@@ -17,6 +17,7 @@ from studio.skills import CHECKPOINT_ROOT, SKILLS
 SCENES = {
     "pour": (1, "laptop", True),
     "brush": (7, "bottle", False),
+    "tape_to_drawer": (1, "bottle", True),
 }
 
 SHIPPED = sorted(d.name for d in CHECKPOINT_ROOT.iterdir() if any(d.glob("*.safetensors"))) if CHECKPOINT_ROOT.is_dir() else []
