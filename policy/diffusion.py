@@ -261,6 +261,7 @@ class DiffusionPolicyModel(nn.Module):
         hist_ak, hist_a0, hist_cost, hist_guided = [], [], [], []
         for i, t in enumerate(timesteps):
             guided = torch.tensor([p.guides_step(i, len(timesteps)) for p in params])
+            any_guided = bool(guided.any())
             need_graph = bool((guided & exact).any())
             t_batch = torch.full((b,), t, dtype=torch.long)
             # 1. predict
@@ -273,14 +274,15 @@ class DiffusionPolicyModel(nn.Module):
                 a_in = a_k
                 with torch.no_grad():
                     out = net(a_k, t_batch, cond)
-                    x0 = self.clean_estimate(a_k, out, t)
+                    # the scheduler forms its own estimate: ours only feeds guidance and history
+                    x0 = self.clean_estimate(a_k, out, t) if any_guided or return_history else None
             # 2. clean estimate in world units, and its cost
-            x0_world = norm.unnormalize(x0.detach())
+            x0_world = norm.unnormalize(x0.detach()) if x0 is not None else None
             # 3. scheduler step (each member's z from its own generator)
             with torch.no_grad():
                 a_prev = scheduler.step(out.detach(), t, a_k.detach(), generator=gens).prev_sample
             # 4. guidance
-            if bool(guided.any()):
+            if any_guided:
                 g = self._guidance_gradient(
                     a_k, x0, x0_world, a_in if need_graph else None, t, c_ob_t, q_star, xy_only,
                     guided & is_noisy, guided & is_clean & ~exact, guided & exact,
