@@ -155,12 +155,17 @@ def _calibrate(args: argparse.Namespace) -> int:
     if not modes or any(m not in MODES[1:] for m in modes):
         raise CliError(f"--modes takes the guided modes noisy, clean (comma-separated), got {args.modes!r}")
     obstacles = [o.strip() for o in args.obstacles.split(",") if o.strip()]
+    if not obstacles:
+        raise CliError(f"--obstacles needs at least one category or .obj/.stl path, got {args.obstacles!r}")
     try:
-        for o in obstacles or ["?"]:
+        for o in obstacles:
             ObstacleRequest.parse(o, scale=args.obstacle_scale)
-        rhos = sorted({float(r) for r in args.rhos.split(",") if r.strip()})
     except ValueError as exc:
-        raise CliError(f"{exc} (--obstacles takes categories or .obj/.stl paths, --rhos numbers in metres)") from None
+        raise CliError(str(exc)) from None
+    try:
+        rhos = sorted({float(r) for r in args.rhos.split(",") if r.strip()})
+    except ValueError:
+        raise CliError(f"--rhos must be metres >= 0, comma-separated, got {args.rhos!r}") from None
     if not rhos or any(r < 0 for r in rhos):
         raise CliError(f"--rhos must be metres >= 0, comma-separated, got {args.rhos!r}")
     seeds = _seeds(args)

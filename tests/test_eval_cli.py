@@ -80,6 +80,7 @@ def test_eval_avoidance_gives_one_row_per_mode_on_the_same_scene(checkpoint):
         (("avoidance", "--task", "reach_target", "--obstacle", "box", "--obstacle-scale", "0", "--json"), "positive number"),
         (("calibrate", "--task", "reach_target", "--modes", "none", "--json"), "guided modes"),
         (("calibrate", "--task", "reach_target", "--rhos", "0.01,x", "--json"), "--rhos"),
+        (("calibrate", "--task", "reach_target", "--obstacles", " ,", "--json"), "--obstacles needs at least one"),
     ],
 )
 def test_eval_bad_input_is_a_clear_error(checkpoint, args, message):
