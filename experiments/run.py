@@ -3,7 +3,8 @@
     python experiments/run.py pour            # every command of one group, skipping finished ones
     python experiments/run.py --list          # the groups and their commands
 
-Each command writes its JSON document to docs/results/<name>.json (stderr to
+A group may train a run first (`train ...`, its summary to docs/results/train_<run>.json). Each
+command writes its JSON document to docs/results/<name>.json (stderr to
 runs/experiments/<name>.err); a finished file is never re-run, so an interrupted group
 resumes where it stopped. The commands are the record: docs/results.md quotes them.
 """
@@ -70,12 +71,34 @@ def pour_extra() -> list[tuple[str, str]]:
     return cmds
 
 
+TRAIN = "--lr 3e-4 --seed 0 --threads 2 --fp16 --no-progress --json"  # every run's shared flags
+# Matched-budget variants of pour's object-centric run (runs/train/pour: 80 epochs, mlp_residual,
+# epsilon): experiment 1's scene-cloud row, experiment 2's encoder and prediction rows.
+POUR_VARIANTS = {"sample": "--prediction sample", "scene": "--obs scene", "dp3_mlp": "--encoder dp3_mlp",
+                 "pointnet": "--encoder pointnet"}
+
+
+def train_cmd(task: str, out: str, epochs: int, extra: str = "") -> str:
+    return f"train --task {task} --demos runs/demos/{task}.zarr --out {out} --epochs {epochs} {extra} {TRAIN}".replace("  ", " ")
+
+
+def matched_pour() -> list[tuple[str, str]]:
+    cmds = [("pour80_success", f"eval success --task pour --checkpoint runs/train/pour/checkpoint --episodes {EVAL_EPISODES} --json")]
+    for name, flags in POUR_VARIANTS.items():
+        run = f"runs/train/pour_{name}"
+        cmds.append((f"train_pour_{name}", train_cmd("pour", run, 80, flags)))
+        cmds.append((f"pour_{name}_success", f"eval success --task pour --checkpoint {run}/checkpoint --episodes {EVAL_EPISODES} --json"))
+    return cmds
+
+
 GROUPS = {
     "pour": lambda: task_group("pour", OBSTACLES),
     "pour_extra": pour_extra,
     "brush": lambda: task_group("brush", ("bottle", "kettle")),
     "tape_to_drawer": lambda: task_group("tape_to_drawer", ("bottle", "kettle")),
-    "bottle_upright": lambda: [("bottle_upright_success", f"eval success --task bottle_upright --checkpoint {ckpt('bottle_upright')} "
+    "matched_pour": matched_pour,
+    "bottle_upright": lambda: [("train_bottle_upright", train_cmd("bottle_upright", RUNS["bottle_upright"], 80)),
+                               ("bottle_upright_success", f"eval success --task bottle_upright --checkpoint {ckpt('bottle_upright')} "
                                                          f"--episodes {EVAL_EPISODES} --json")],
 }
 
@@ -101,7 +124,7 @@ def main() -> int:
             target = OUT / f"{name}.json"
             if target.exists():
                 continue
-            full = [CLI, *shlex.split(cmd), "--workers", str(args.workers)]
+            full = [CLI, *shlex.split(cmd)] + (["--workers", str(args.workers)] if cmd.startswith("eval") else [])
             t0 = time.time()
             with (LOGS / f"{name}.err").open("w") as err:
                 out = subprocess.run(full, cwd=ROOT, stdout=subprocess.PIPE, stderr=err, text=True)

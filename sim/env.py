@@ -40,7 +40,10 @@ IK_PATIENCE = 20  # consecutive unreachable control steps that end an episode
 ROLES = ("target", "obstacle", "distractor", "content")
 TABLE_HALF = (0.65, 0.75, 0.025)  # half extents; top surface at z = 0
 TABLE_CENTER = (0.45, 0.0, -0.025)
-# An object whose centre leaves this box has fallen off the table.
+# An object whose centre leaves this box has fallen off the table. A target, obstacle or
+# distractor falling off ends the episode; a task's content (pour's spheres) is only lost:
+# parked below the arena, static, and no longer counted by the task.
+LOST_PARK_Z = -2.0
 ARENA_LOW = np.array([-0.3, -0.9, -0.08])
 ARENA_HIGH = np.array([1.2, 0.9, 1.5])
 DISTRACTOR_CATEGORIES = ("mug", "can", "cup", "block", "plate", "box", "bottle", "phone")
@@ -140,6 +143,7 @@ class Env:
         self.camera: Camera = make_camera(camera, width=self.image_size[0], height=self.image_size[1], noise=depth_noise)
         self.cid = p.connect(p.GUI if gui else p.DIRECT)
         self.objects: dict[str, SceneObject] = {}
+        self.lost_contents: list[str] = []  # content that fell off the table this episode
         self.robot: Panda | None = None
         self.seed: int | None = None
         self.perturbation = Perturbation()
@@ -365,6 +369,7 @@ class Env:
         self._commanded = (self.robot.tcp_pose()[0], self.robot.tcp_pose()[1], 0.0)
         self._ik_bad_steps = 0
         self._collisions = 0
+        self.lost_contents = []
         return self.observe()
 
     def _settle(self, steps: int = 60) -> None:
@@ -429,11 +434,24 @@ class Env:
             pos = self.object_position(name)
             if not np.all(np.isfinite(pos)):
                 return f"the simulation became unstable ({name} has a non-finite pose)"
+            if name in self.lost_contents:
+                continue
             if np.any(pos < ARENA_LOW) or np.any(pos > ARENA_HIGH):
+                if o.role == "content":
+                    self._park_lost(name)
+                    continue
                 return f"{name} left the table"
         if not np.all(np.isfinite(self.robot.joint_positions())):
             return "the simulation became unstable (non-finite joint state)"
         return None
+
+    def _park_lost(self, name: str) -> None:
+        """A content object off the table: out of the way and static for the rest of the episode."""
+        body = self.objects[name].body
+        x, y, _ = self.object_position(name)
+        p.resetBasePositionAndOrientation(body, (float(x), float(y), LOST_PARK_Z), (0, 0, 0, 1), physicsClientId=self.cid)
+        p.changeDynamics(body, -1, mass=0.0, physicsClientId=self.cid)
+        self.lost_contents.append(name)
 
     # Collision accounting ------------------------------------------------------------------------
 

@@ -272,6 +272,26 @@ def test_object_off_the_table_ends_the_episode_with_a_reason():
     assert info.done and "cube_2 left the table" in info.reason
 
 
+def test_spilled_content_is_lost_but_the_pour_goes_on():
+    """A sphere rolling off the table is spilled, not the end: the task decides success."""
+    from sim.tasks.pour import spheres_in
+
+    env = sim.Env("pour", render=False)
+    obs = env.reset(0)
+    env.move_object("sphere_1", (0.5, 0.0, -0.5))
+    expert = env.make_expert()
+    obs, info = env.step(expert.act(obs))
+    assert not info.done and info.reason is None
+    assert env.lost_contents == ["sphere_1"]
+    while not info.done:  # the expert still pours the other eight
+        action = expert.act(obs)
+        if action is None:
+            break
+        obs, info = env.step(action)
+    assert env.lost_contents == ["sphere_1"] and env.object_position("sphere_1")[2] < -1.0
+    assert spheres_in(env, "pan") >= 5 and env.task.success(env)
+
+
 # Obstacles and scene editing ----------------------------------------------------------------
 
 
