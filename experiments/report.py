@@ -37,6 +37,43 @@ def success_table() -> None:
         print(f"| {task} | {doc['episodes']} | {pct(doc['success_rate'])} |" if doc else f"| {task} | - | not run |")
 
 
+# Matched budget on pour (80 epochs, lr 3e-4, seed 0; each run differs from the shipped one,
+# the first row, in one setting).
+MATCHED = (("object-centric cloud (256 pts)", "MLP+residual", "sample", "pour_success"),
+           ("scene cloud (1024 pts, DP3's input)", "MLP+residual", "sample", "pour_scene_success"),
+           ("RGB 120x120 (DP's input)", "ResNet-18", "sample", None),
+           ("object-centric cloud (256 pts)", "DP3 MLP", "sample", "pour_dp3_mlp_success"),
+           ("object-centric cloud (256 pts)", "PointNet", "sample", "pour_pointnet_success"),
+           ("object-centric cloud (256 pts)", "MLP+residual", "epsilon", "pour80_success"))
+
+
+def matched_table() -> None:
+    print("| observation | encoder | prediction | episodes | success | training (s) | final loss |\n|---|---|---|---|---|---|---|")
+    labels, rates = [], []
+    for obs, enc, pred, name in MATCHED:
+        doc = load(name) if name else None
+        train = {"pour_success": "train_pour_sample"}.get(name, "train_" + (name or "").removesuffix("_success"))
+        run = load(train) if name else None  # train_pour80: runs/train/pour's summary (the first round)
+        secs = f"{run['seconds']:.0f}" if run else "-"
+        loss = f"{run['final_loss']:.4f}" if run else "-"
+        if doc:
+            print(f"| {obs} | {enc} | {pred} | {doc['episodes']} | {pct(doc['success_rate'])} | {secs} | {loss} |")
+            labels.append(f"{obs.split(' (')[0]}\n{enc}, {pred}")
+            rates.append(doc["success_rate"])
+        else:
+            print(f"| {obs} | {enc} | {pred} | - | not run | - | - |")
+    if rates:
+        fig, ax = plt.subplots(figsize=(max(6, 1.5 * len(rates)), 3.2))
+        ax.bar(range(len(rates)), rates, color="#4c72b0")
+        ax.set_xticks(range(len(rates)), labels, fontsize=7)
+        ax.set_ylim(0, 1.0)
+        ax.set_ylabel("success (20 episodes)")
+        ax.set_title("pour, 80 epochs each: representation, encoder, prediction", fontsize=9)
+        fig.tight_layout()
+        fig.savefig(RESULTS / "matched_pour.png", dpi=110)
+        plt.close(fig)
+
+
 def generalisation_table() -> None:
     rows = [("front camera (training view)", "pour_success"), ("camera front_left", "pour_success_camera_front_left"),
             ("camera front_right", "pour_success_camera_front_right"), ("clutter (4 distractors)", "pour_success_clutter"),
@@ -145,6 +182,8 @@ def latency_table() -> None:
 if __name__ == "__main__":
     print("## success\n")
     success_table()
+    print("\n## matched budget (pour)\n")
+    matched_table()
     print("\n## generalisation\n")
     generalisation_table()
     print("\n## avoidance (calibrated settings)\n")

@@ -12,6 +12,7 @@ resumes where it stopped. The commands are the record: docs/results.md quotes th
 from __future__ import annotations
 
 import argparse
+import json
 import shlex
 import subprocess
 import sys
@@ -28,61 +29,78 @@ EVAL_EPISODES = 20  # success: seeds 0..19 (evaluation); calibration uses 500+, 
 GEN_EPISODES = 10  # per generalisation condition (seeds 0..9)
 AVOID_EPISODES = 10  # per obstacle setting, seeds 0..9 (the paper ran 5 trials a setting)
 RHO_GRID = "0.01,0.03,0.1,0.3"
-# The run each task's evaluation uses (its checkpoint ships as studio/checkpoints/<task>/).
-RUNS = {"pour": "runs/train/pour_cont", "brush": "runs/train/brush", "tape_to_drawer": "runs/train/tape_to_drawer",
-        "bottle_upright": "runs/train/bottle_upright"}
+TRAIN = "--lr 3e-4 --seed 0 --threads 2 --fp16 --no-progress --json"  # every run's shared flags
+# The shipped runs: sample prediction (80% on pour against epsilon's 20% at the same budget,
+# docs/results.md experiment 2), the default U-Net and encoder. Epochs give each run about
+# 2,500-2,800 optimiser steps (tape_to_drawer's demonstrations are twice as long).
+EPOCHS = {"pour": 80, "brush": 80, "tape_to_drawer": 36, "bottle_upright": 80}
+RUNS = {t: f"runs/train/{t}_sample" for t in EPOCHS}
+# The first round (epsilon prediction; its documents are in docs/results/epsilon/):
+# runs/train/pour_cont (80 + 60 epochs), runs/train/brush, runs/train/tape_to_drawer.
 
 
 def ckpt(task: str) -> str:
     return f"{RUNS[task]}/checkpoint"
 
 
+def train_cmd(task: str, out: str, epochs: int, extra: str = "") -> str:
+    return " ".join(f"train --task {task} --demos runs/demos/{task}.zarr --out {out} --epochs {epochs} {extra} {TRAIN}".split())
+
+
+def shipped_train(task: str) -> tuple[str, str]:
+    return (f"train_{task}_sample", train_cmd(task, RUNS[task], EPOCHS[task], "--prediction sample"))
+
+
 def task_group(task: str, obstacles: tuple[str, ...], calib_episodes: int = 4) -> list[tuple[str, str]]:
     c = ckpt(task)
     cmds = [
+        shipped_train(task),
         (f"{task}_success", f"eval success --task {task} --checkpoint {c} --episodes {EVAL_EPISODES} --json"),
-        (f"{task}_calibrate", f"eval calibrate --task {task} --checkpoint {c} --obstacles {','.join(obstacles)} "
-                              f"--episodes {calib_episodes} --rhos {RHO_GRID} --write --json"),
     ]
-    if task == "pour":  # the safety distance: Q* = 0.20 m against the default 0.10 m, same seeds and grid
-        cmds.append((f"{task}_calibrate_q020", f"eval calibrate --task {task} --checkpoint {c} --obstacles {','.join(obstacles)} "
-                                               f"--episodes {calib_episodes} --rhos {RHO_GRID} --q-star 0.2 --json"))
+    if not obstacles:
+        return cmds
+    cmds.append((f"{task}_calibrate", f"eval calibrate --task {task} --checkpoint {c} --obstacles {','.join(obstacles)} "
+                                      f"--episodes {calib_episodes} --rhos {RHO_GRID} --write --json"))
     for o in obstacles:
         cmds.append((f"{task}_avoid_{o}", f"eval avoidance --task {task} --checkpoint {c} --obstacle {o} "
                                           f"--episodes {AVOID_EPISODES} --modes none,noisy,clean --json"))
     return cmds
 
 
-def pour_extra() -> list[tuple[str, str]]:
+def pour_generalisation() -> list[tuple[str, str]]:
     c = ckpt("pour")
-    cmds = []
-    # Guidance where it measurably acts (Q* = 0.20 m, rho from pour_calibrate_q020's collision-free
-    # rates), with and without guidance on the final denoising step (the paper's ablation).
-    q = "--q-star 0.2 --rho noisy=0.03,clean=0.03"
-    for o in ("bottle", "kettle"):
-        cmds.append((f"pour_q020_avoid_{o}", f"eval avoidance --task pour --checkpoint {c} --obstacle {o} "
-                                            f"--episodes {AVOID_EPISODES} --modes none,noisy,clean {q} --json"))
-        cmds.append((f"pour_q020_avoid_{o}_no_last_step", f"eval avoidance --task pour --checkpoint {c} --obstacle {o} "
-                                                         f"--episodes {AVOID_EPISODES} --modes none,noisy,clean {q} --no-last-step --json"))
-    for cam in ("front_left", "front_right"):
-        cmds.append((f"pour_success_camera_{cam}", f"eval success --task pour --checkpoint {c} --camera {cam} --episodes {GEN_EPISODES} --json"))
-    for pert in ("clutter", "similar", "instance"):
-        cmds.append((f"pour_success_{pert}", f"eval success --task pour --checkpoint {c} --perturb {pert} --episodes {GEN_EPISODES} --json"))
+    cmds = [(f"pour_success_camera_{cam}", f"eval success --task pour --checkpoint {c} --camera {cam} --episodes {GEN_EPISODES} --json")
+            for cam in ("front_left", "front_right")]
+    cmds += [(f"pour_success_{pert}", f"eval success --task pour --checkpoint {c} --perturb {pert} --episodes {GEN_EPISODES} --json")
+             for pert in ("clutter", "similar", "instance")]
     return cmds
 
 
-TRAIN = "--lr 3e-4 --seed 0 --threads 2 --fp16 --no-progress --json"  # every run's shared flags
-# Matched-budget variants of pour's object-centric run (runs/train/pour: 80 epochs, mlp_residual,
-# epsilon): experiment 1's scene-cloud row, experiment 2's encoder and prediction rows.
-POUR_VARIANTS = {"sample": "--prediction sample", "scene": "--obs scene", "dp3_mlp": "--encoder dp3_mlp",
-                 "pointnet": "--encoder pointnet"}
+def pour_q020() -> list[tuple[str, str]]:
+    """Q* = 0.20 m (the carried bowl's reach) on pour: its own rho calibration (not written into
+    the checkpoint), then the bottle and the kettle with and without the final step's guidance."""
+    c = ckpt("pour")
+    cmds = [("pour_calibrate_q020", f"eval calibrate --task pour --checkpoint {c} --obstacles {','.join(OBSTACLES)} "
+                                    f"--episodes 4 --rhos {RHO_GRID} --q-star 0.2 --json")]
+    calib = OUT / "pour_calibrate_q020.json"
+    if calib.exists():  # the avoidance commands use the rho it found (so --list shows them only after it ran)
+        rho = json.loads(calib.read_text())["rho"]
+        q = f"--q-star 0.2 --rho noisy={rho['noisy']:g},clean={rho['clean']:g}"
+        for o in ("bottle", "kettle"):
+            for suffix, flag in (("", ""), ("_no_last_step", " --no-last-step")):
+                cmds.append((f"pour_q020_avoid_{o}{suffix}", f"eval avoidance --task pour --checkpoint {c} --obstacle {o} "
+                                                            f"--episodes {AVOID_EPISODES} --modes none,noisy,clean {q}{flag} --json"))
+    return cmds
 
 
-def train_cmd(task: str, out: str, epochs: int, extra: str = "") -> str:
-    return f"train --task {task} --demos runs/demos/{task}.zarr --out {out} --epochs {epochs} {extra} {TRAIN}".replace("  ", " ")
+# Matched-budget variants of pour's shipped run (80 epochs, MLP+residual, sample), one setting
+# changed each: experiment 1's scene-cloud row, experiment 2's encoder and prediction rows.
+POUR_VARIANTS = {"scene": "--obs scene --prediction sample", "dp3_mlp": "--encoder dp3_mlp --prediction sample",
+                 "pointnet": "--encoder pointnet --prediction sample"}
 
 
 def matched_pour() -> list[tuple[str, str]]:
+    # epsilon at the same budget is runs/train/pour (the first round's 80 epochs before its continuation)
     cmds = [("pour80_success", f"eval success --task pour --checkpoint runs/train/pour/checkpoint --episodes {EVAL_EPISODES} --json")]
     for name, flags in POUR_VARIANTS.items():
         run = f"runs/train/pour_{name}"
@@ -93,13 +111,13 @@ def matched_pour() -> list[tuple[str, str]]:
 
 GROUPS = {
     "pour": lambda: task_group("pour", OBSTACLES),
-    "pour_extra": pour_extra,
+    "pour_generalisation": pour_generalisation,
+    "pour_q020": pour_q020,
     "brush": lambda: task_group("brush", ("bottle", "kettle")),
     "tape_to_drawer": lambda: task_group("tape_to_drawer", ("bottle", "kettle")),
+    "bottle_upright": lambda: task_group("bottle_upright", ()),
+    "train_shipped": lambda: [shipped_train(t) for t in ("brush", "tape_to_drawer", "bottle_upright")],
     "matched_pour": matched_pour,
-    "bottle_upright": lambda: [("train_bottle_upright", train_cmd("bottle_upright", RUNS["bottle_upright"], 80)),
-                               ("bottle_upright_success", f"eval success --task bottle_upright --checkpoint {ckpt('bottle_upright')} "
-                                                         f"--episodes {EVAL_EPISODES} --json")],
 }
 
 

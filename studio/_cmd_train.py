@@ -1,7 +1,7 @@
 """`lan-o3dp train`: read a demonstration store, train the policy, write the run folder.
 
     lan-o3dp train --task pick_and_lift --demos demos/pick.zarr --out runs/pick \
-        [--epochs 100 --encoder mlp_residual --prediction epsilon --obs points --batch-size 64 --seed 0]
+        [--epochs 100 --encoder mlp_residual --prediction sample --obs points --batch-size 64 --seed 0]
 
 The store adapter lives here because ``policy`` knows nothing of files and ``demos``
 nothing of the policy: the episodes of ``--task`` are read as arrays (the visual key of
@@ -106,7 +106,9 @@ def register(commands: argparse._SubParsersAction, bench: argparse._SubParsersAc
                    help="points: object-centric cloud; scene: DP3 scene cloud; rgb: images")
     p.add_argument("--encoder", default=None,
                    help="mlp_residual (default for clouds), dp3_mlp, pointnet, resnet18 (rgb)")
-    p.add_argument("--prediction", choices=("epsilon", "sample"), default="epsilon", help="what the network predicts")
+    p.add_argument("--prediction", choices=("epsilon", "sample"), default="sample",
+                   help="what the network predicts (default sample: 80%% on pour against epsilon's 20%% "
+                        "at the same budget, docs/results.md)")
     p.add_argument("--preset", default="default", help="U-Net size: micro, tiny, default, dp, dp3")
     p.add_argument("--batch-size", type=int, default=64, help="windows per optimiser step")
     p.add_argument("--lr", type=float, default=1e-4, help="peak learning rate")

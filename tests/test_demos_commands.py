@@ -157,6 +157,7 @@ def test_train_on_a_two_episode_store_writes_a_loadable_checkpoint(store_path: P
     assert json.loads((run / "demos.json").read_text())["episodes"] == [0, 1]
     policy = load_policy(doc["checkpoint"], seed=0)
     assert policy.config.task == TASK and policy.config.n_points == 256
+    assert policy.config.prediction_type == "sample"  # the CLI's default: the measured better one
     episode = DemoStore.open(store_path).episode(0)
     action = policy.select_action({"point_cloud": episode.data["point_cloud"][0], "state": episode.data["state"][0]})
     assert action.shape == (10,) and np.all(np.isfinite(action))
