@@ -1,6 +1,7 @@
 """Tables (markdown on stdout) and plots (docs/results/*.png) from the experiments' JSON.
 
     python experiments/report.py > /tmp/tables.md
+    python experiments/report.py --dir docs/results/epsilon   # the first round (epsilon prediction)
 
 Reads whatever docs/results/ holds; a missing experiment is reported as missing.
 """
@@ -180,10 +181,16 @@ def latency_table() -> None:
 
 
 if __name__ == "__main__":
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--dir", type=Path, default=RESULTS, help="folder of JSON documents; plots are written there too")
+    RESULTS = ap.parse_args().dir.resolve()
     print("## success\n")
     success_table()
-    print("\n## matched budget (pour)\n")
-    matched_table()
+    if load("pour80_success"):  # the second round's matched runs
+        print("\n## matched budget (pour)\n")
+        matched_table()
     print("\n## generalisation\n")
     generalisation_table()
     print("\n## avoidance (calibrated settings)\n")

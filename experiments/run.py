@@ -77,8 +77,9 @@ def pour_generalisation() -> list[tuple[str, str]]:
 
 
 def pour_q020() -> list[tuple[str, str]]:
-    """Q* = 0.20 m (the carried bowl's reach) on pour: its own rho calibration (not written into
-    the checkpoint), then the bottle and the kettle with and without the final step's guidance."""
+    """Q* = 0.20 m (the carried bowl's reach: held by its rim, it extends 13 cm beyond the grasp
+    point) on pour: its own rho calibration (not written into the checkpoint), then the five
+    obstacles, and the bottle and the kettle without the final step's guidance."""
     c = ckpt("pour")
     cmds = [("pour_calibrate_q020", f"eval calibrate --task pour --checkpoint {c} --obstacles {','.join(OBSTACLES)} "
                                     f"--episodes 4 --rhos {RHO_GRID} --q-star 0.2 --json")]
@@ -86,8 +87,10 @@ def pour_q020() -> list[tuple[str, str]]:
     if calib.exists():  # the avoidance commands use the rho it found (so --list shows them only after it ran)
         rho = json.loads(calib.read_text())["rho"]
         q = f"--q-star 0.2 --rho noisy={rho['noisy']:g},clean={rho['clean']:g}"
-        for o in ("bottle", "kettle"):
+        for o in OBSTACLES:
             for suffix, flag in (("", ""), ("_no_last_step", " --no-last-step")):
+                if suffix and o not in ("bottle", "kettle"):  # the ablation: the two obstacles in the way
+                    continue
                 cmds.append((f"pour_q020_avoid_{o}{suffix}", f"eval avoidance --task pour --checkpoint {c} --obstacle {o} "
                                                             f"--episodes {AVOID_EPISODES} --modes none,noisy,clean {q}{flag} --json"))
     return cmds
