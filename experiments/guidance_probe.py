@@ -1,6 +1,7 @@
 """What guidance does to one sampled trajectory: on one observation of a pour episode with
 a bottle in the way, sample with every (scheduler, Q*, mode, rho) from the same noise and
-record the trajectory's closest approach to C_ob and its largest jump between waypoints.
+record the trajectory's closest approach to C_ob and its largest jump between waypoints, with
+and without guidance on the final denoising step.
 
     python experiments/guidance_probe.py --out docs/results/guidance_probe_pour.json
 
@@ -48,13 +49,16 @@ def main() -> None:
         for q_star in (0.10, 0.20):
             for mode in ("none", "noisy", "clean"):
                 for rho in ((0.0,) if mode == "none" else (0.003, 0.01, 0.03, 0.1)):
-                    g = model.config.guidance.replace(mode=mode, rho=rho, q_star=q_star, scheduler=scheduler, steps=steps)
-                    a = model.sample(obs, guidance=g, c_ob=c_ob, seed=0).actions[0, :, :3]
-                    rows.append({"scheduler": f"{scheduler}-{steps}", "q_star": q_star, "mode": mode, "rho": rho,
-                                 "min_distance": round(float(np.linalg.norm(a - c_ob, axis=-1).min()), 4),
-                                 "max_jump": round(float(np.linalg.norm(np.diff(a, axis=0), axis=-1).max()), 4)})
-                    print(rows[-1], flush=True)
-    doc = {"checkpoint": ckpt, "seed": args.seed, "steps_before": args.steps_before,
+                    for last_step in ((True,) if mode == "none" else (True, False)):
+                        g = model.config.guidance.replace(mode=mode, rho=rho, q_star=q_star, scheduler=scheduler,
+                                                          steps=steps, last_step=last_step)
+                        a = model.sample(obs, guidance=g, c_ob=c_ob, seed=0).actions[0, :, :3]
+                        rows.append({"scheduler": f"{scheduler}-{steps}", "q_star": q_star, "mode": mode, "rho": rho,
+                                     "last_step": last_step,
+                                     "min_distance": round(float(np.linalg.norm(a - c_ob, axis=-1).min()), 4),
+                                     "max_jump": round(float(np.linalg.norm(np.diff(a, axis=0), axis=-1).max()), 4)})
+                        print(rows[-1], flush=True)
+    doc = {"checkpoint": ckpt, "prediction_type": model.config.prediction_type, "seed": args.seed, "steps_before": args.steps_before,
            "ee": [round(float(v), 4) for v in inf.ee_position[0]], "c_ob": [round(float(v), 4) for v in c_ob], "rows": rows}
     with open(args.out, "w") as fh:
         json.dump(doc, fh, indent=2)

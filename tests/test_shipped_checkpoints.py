@@ -1,7 +1,9 @@
 """The shipped policies (studio/checkpoints/<task>/): each loads through the skill registry
-and solves one seeded evaluation scene with clean guidance around an obstacle, within the
-checkpoint size limit. Random weights fail these scenes (tests/test_sim.py shows random
-actions fail every task; an untrained policy spills or wanders)."""
+and, in one seeded evaluation scene with an obstacle, solves the task with clean guidance and
+no collision where the unguided policy hit the obstacle or failed, within the checkpoint size
+limit. Random weights
+fail these scenes (tests/test_sim.py shows random actions fail every task; an untrained
+policy spills or wanders)."""
 
 from __future__ import annotations
 
@@ -11,13 +13,15 @@ import pytest
 
 from studio.skills import CHECKPOINT_ROOT, SKILLS
 
-# task -> (evaluation seed, obstacle, collision-free) of a scene where the shipped policy's
-# clean-guided episode succeeded in docs/results/<task>_avoid_<obstacle>.json; the test replays
-# it and expects the same outcome (collision-free or not) as the evaluation recorded.
+# task -> (evaluation seed, obstacle, what the unguided member did) of a scene in
+# docs/results/<task>_avoid_<obstacle>.json where the clean-guided member succeeded without a
+# collision and the unguided one did not: it hit the obstacle ("collides") or failed the task
+# ("fails"; on pour no evaluation scene had guidance avoid a hit, see docs/results.md). The test
+# replays the evaluation's batch and expects both outcomes again.
 SCENES = {
-    "pour": (1, "laptop", True),
-    "brush": (7, "bottle", False),
-    "tape_to_drawer": (1, "bottle", True),
+    "pour": (0, "laptop", "fails"),
+    "brush": (2, "kettle", "collides"),
+    "tape_to_drawer": (7, "bottle", "collides"),
 }
 
 SHIPPED = sorted(d.name for d in CHECKPOINT_ROOT.iterdir() if any(d.glob("*.safetensors"))) if CHECKPOINT_ROOT.is_dir() else []
@@ -48,7 +52,7 @@ def test_shipped_checkpoint_solves_a_guided_scene(task):
     from studio.rollout import ClosedLoop
 
     torch.set_num_threads(1)
-    seed, obstacle, collision_free = SCENES[task]
+    seed, obstacle, unguided_outcome = SCENES[task]
     model = load_model(default_checkpoint(task))
     modes = ["none", "noisy", "clean"]  # the evaluation's batch, so the scene replays as evaluated
     params = member_guidance(model.config.guidance, model.calibrated_rho, modes, [{}] * 3)
@@ -56,12 +60,16 @@ def test_shipped_checkpoint_solves_a_guided_scene(task):
     try:
         loop = ClosedLoop(model, envs, guidance=params, record_history=False)
         loop.reset(seed, obstacles=[ObstacleRequest.parse(obstacle)], noise_seed=seed)
-        fig = loop.run(envs[0].max_steps)[-1]
+        unguided, _, clean = loop.run(envs[0].max_steps)
     finally:
         for env in envs:
             env.close()
-    assert fig.success, f"{task} seed {seed}: {fig.reason or 'ran out of steps'}"
-    assert (fig.collisions == 0) == collision_free
+    if unguided_outcome == "collides":
+        assert unguided.collisions > 0, f"{task} seed {seed}: the unguided policy no longer meets the {obstacle}"
+    else:
+        assert not unguided.success, f"{task} seed {seed}: the unguided policy now succeeds"
+    assert clean.success, f"{task} seed {seed}, clean guidance: {clean.reason or 'ran out of steps'}"
+    assert clean.collisions == 0, f"{task} seed {seed}: clean guidance touched the {obstacle} ({clean.collisions} steps)"
 
 
 @pytest.mark.parametrize("task", SHIPPED)
