@@ -166,6 +166,26 @@ def rho_sweep() -> None:
     plt.close(fig)
 
 
+def probe_table() -> None:
+    """Closest approach of one sampled trajectory to C_ob (experiments/guidance_probe.py), for the
+    shipped sample-prediction policy and the first round's epsilon one, DDIM-16, Q* = 0.20 m."""
+    docs = {"sample": load("guidance_probe_pour"), "epsilon": load("epsilon/guidance_probe_pour")}
+    if not all(docs.values()):
+        return
+    print("| prediction | mode | rho (m) | closest approach, with last step (m) | without (m) | largest jump with / without (m) |\n"
+          "|---|---|---|---|---|---|")
+    for pred, doc in docs.items():
+        rows = [r for r in doc["rows"] if r["scheduler"] == "ddim-16" and r["q_star"] == 0.2]
+        base = next(r for r in rows if r["mode"] == "none")
+        print(f"| {pred} | none | | {base['min_distance']:.3f} | | {base['max_jump']:.3f} |")
+        for mode in ("noisy", "clean"):
+            for rho in sorted({r["rho"] for r in rows if r["mode"] == mode}):
+                w = next(r for r in rows if r["mode"] == mode and r["rho"] == rho and r.get("last_step", True))
+                wo = next((r for r in rows if r["mode"] == mode and r["rho"] == rho and r.get("last_step") is False), None)
+                print(f"| {pred} | {mode} | {rho:g} | {w['min_distance']:.3f} | {wo['min_distance']:.3f} | "
+                      f"{w['max_jump']:.3f} / {wo['max_jump']:.3f} |" if wo else f"| {pred} | {mode} | {rho:g} | {w['min_distance']:.3f} | - | - |")
+
+
 def latency_table() -> None:
     doc = load("bench_policy")
     if not doc:
@@ -195,9 +215,22 @@ if __name__ == "__main__":
     generalisation_table()
     print("\n## avoidance (calibrated settings)\n")
     avoidance_table(avoidance_rows(), "avoidance.png", "calibrated rho, Q* = 0.10 m; 10 evaluation episodes per setting")
-    print("\n## pour at Q* = 0.20 m, with and without the last step's guidance\n")
-    both = avoidance_rows("q020_", "", ("pour",)) + [(t, o + " w/o last", b) for t, o, b in avoidance_rows("q020_", "_no_last_step", ("pour",))]
-    avoidance_table(both, "last_step.png", "pour, Q* = 0.20 m, rho = 0.03 m: with and without guidance on the final step")
+    print("\n## pour at Q* = 0.20 m\n")
+    avoidance_table(avoidance_rows("q020_", "", ("pour",)), "avoidance_q020.png",
+                    "pour, Q* = 0.20 m, rho from pour_calibrate_q020; 10 evaluation episodes per setting")
+    print("\n## the last step's guidance: with and without\n")
+    pairs = []
+    for prefix, tasks, obstacles in (("", ("brush", "tape_to_drawer"), ("bottle", "kettle")), ("q020_", ("pour",), ("bottle", "kettle"))):
+        with_last = {(t, o): b for t, o, b in avoidance_rows(prefix, "", tasks)}
+        without = {(t, o): b for t, o, b in avoidance_rows(prefix, "_no_last_step", tasks)}
+        for t in tasks:
+            for o in obstacles:
+                if (t, o) in with_last and (t, o) in without:
+                    label = o + (" (Q* 0.2)" if prefix else "")
+                    pairs += [(t, label, with_last[t, o]), (t, label + " w/o last", without[t, o])]
+    avoidance_table(pairs, "last_step.png", "with and without guidance on the final denoising step (same scenes, same rho)")
+    print("\n## guidance probe (one observation)\n")
+    probe_table()
     print("\n## rho sweep")
     rho_sweep()
     print("\n## latency")

@@ -96,6 +96,14 @@ def pour_q020() -> list[tuple[str, str]]:
     return cmds
 
 
+def last_step() -> list[tuple[str, str]]:
+    """The last-step ablation where guidance measurably acts at the calibrated rho (brush and
+    tape_to_drawer, Q* = 0.10 m): the same commands as the task groups', with --no-last-step."""
+    return [(f"{t}_avoid_{o}_no_last_step", f"eval avoidance --task {t} --checkpoint {ckpt(t)} --obstacle {o} "
+                                            f"--episodes {AVOID_EPISODES} --modes none,noisy,clean --no-last-step --json")
+            for t in ("brush", "tape_to_drawer") for o in ("bottle", "kettle")]
+
+
 # Matched-budget variants of pour's shipped run (80 epochs, MLP+residual, sample), one setting
 # changed each: experiment 1's scene-cloud row, experiment 2's encoder and prediction rows.
 POUR_VARIANTS = {"scene": "--obs scene --prediction sample", "dp3_mlp": "--encoder dp3_mlp --prediction sample",
@@ -120,6 +128,7 @@ GROUPS = {
     "tape_to_drawer": lambda: task_group("tape_to_drawer", ("bottle", "kettle")),
     "bottle_upright": lambda: task_group("bottle_upright", ()),
     "train_shipped": lambda: [shipped_train(t) for t in ("brush", "tape_to_drawer", "bottle_upright")],
+    "last_step": last_step,
     "matched_pour": matched_pour,
 }
 
