@@ -1,6 +1,7 @@
 """Tables (markdown on stdout) and plots (docs/results/*.png) from the experiments' JSON.
 
-    python experiments/report.py > /tmp/tables.md
+    python experiments/report.py > /tmp/tables.md          # every table, by section
+    python experiments/report.py --write docs/results.md   # the template filled in
     python experiments/report.py --dir docs/results/epsilon   # the first round (epsilon prediction)
 
 Reads whatever docs/results/ holds; a missing experiment is reported as missing.
@@ -20,6 +21,14 @@ RESULTS = Path(__file__).resolve().parents[1] / "docs" / "results"
 MODES = ("none", "noisy", "clean")
 TASKS = ("pour", "bottle_upright", "brush", "tape_to_drawer")
 OBSTACLES = ("bottle", "box", "kettle", "phone", "laptop")
+
+
+PLOTS = True  # --no-plots: tables only
+
+
+def save(fig, name: str) -> None:
+    if PLOTS:
+        fig.savefig(RESULTS / name, dpi=110)
 
 
 def load(name: str) -> dict | None:
@@ -49,6 +58,9 @@ MATCHED = (("object-centric cloud (256 pts)", "MLP+residual", "sample", "pour_su
 
 
 def matched_table() -> None:
+    if not load("pour80_success"):  # only the second round has the matched runs
+        print("Not run in this round.")
+        return
     print("| observation | encoder | prediction | episodes | success | training (s) | final loss |\n|---|---|---|---|---|---|---|")
     labels, rates = [], []
     for obs, enc, pred, name in MATCHED:
@@ -71,7 +83,7 @@ def matched_table() -> None:
         ax.set_ylabel("success (20 episodes)")
         ax.set_title("pour, 80 epochs each: representation, encoder, prediction", fontsize=9)
         fig.tight_layout()
-        fig.savefig(RESULTS / "matched_pour.png", dpi=110)
+        save(fig, "matched_pour.png")
         plt.close(fig)
 
 
@@ -123,7 +135,7 @@ def avoidance_table(rows: list[tuple[str, str, dict]], plot: str, title: str) ->
     axs[0].legend(fontsize=7)
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
-    fig.savefig(RESULTS / plot, dpi=110)
+    save(fig, plot)
     plt.close(fig)
 
 
@@ -162,7 +174,7 @@ def rho_sweep() -> None:
         ax.set_title("rho sweep on calibration seeds: collision-free rate", fontsize=9)
         ax.legend(fontsize=7)
         fig.tight_layout()
-        fig.savefig(RESULTS / "rho_sweep.png", dpi=110)
+        save(fig, "rho_sweep.png")
     plt.close(fig)
 
 
@@ -200,25 +212,7 @@ def latency_table() -> None:
         print(f"| {s.upper()}-{n} | {m} | {g} | {b} | {v.get('torch', '-')} | {v.get('onnx', '-')} |")
 
 
-if __name__ == "__main__":
-    import argparse
-
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--dir", type=Path, default=RESULTS, help="folder of JSON documents; plots are written there too")
-    RESULTS = ap.parse_args().dir.resolve()
-    print("## success\n")
-    success_table()
-    if load("pour80_success"):  # the second round's matched runs
-        print("\n## matched budget (pour)\n")
-        matched_table()
-    print("\n## generalisation\n")
-    generalisation_table()
-    print("\n## avoidance (calibrated settings)\n")
-    avoidance_table(avoidance_rows(), "avoidance.png", "calibrated rho, Q* = 0.10 m; 10 evaluation episodes per setting")
-    print("\n## pour at Q* = 0.20 m\n")
-    avoidance_table(avoidance_rows("q020_", "", ("pour",)), "avoidance_q020.png",
-                    "pour, Q* = 0.20 m, rho from pour_calibrate_q020; 10 evaluation episodes per setting")
-    print("\n## the last step's guidance: with and without\n")
+def last_step_pairs() -> None:
     pairs = []
     for prefix, tasks, obstacles in (("", ("brush", "tape_to_drawer"), ("bottle", "kettle")), ("q020_", ("pour",), ("bottle", "kettle"))):
         with_last = {(t, o): b for t, o, b in avoidance_rows(prefix, "", tasks)}
@@ -229,9 +223,47 @@ if __name__ == "__main__":
                     label = o + (" (Q* 0.2)" if prefix else "")
                     pairs += [(t, label, with_last[t, o]), (t, label + " w/o last", without[t, o])]
     avoidance_table(pairs, "last_step.png", "with and without guidance on the final denoising step (same scenes, same rho)")
-    print("\n## guidance probe (one observation)\n")
-    probe_table()
-    print("\n## rho sweep")
-    rho_sweep()
-    print("\n## latency")
-    latency_table()
+
+
+# Template marker -> what fills it (docs/results.md is experiments/results_template.md filled in).
+SECTIONS = {
+    "success": success_table,
+    "matched": matched_table,
+    "generalisation": generalisation_table,
+    "avoidance": lambda: avoidance_table(avoidance_rows(), "avoidance.png",
+                                         "calibrated rho, Q* = 0.10 m; 10 evaluation episodes per setting"),
+    "avoidance_q020": lambda: avoidance_table(avoidance_rows("q020_", "", ("pour",)), "avoidance_q020.png",
+                                              "pour, Q* = 0.20 m, rho from pour_calibrate_q020; 10 episodes per setting"),
+    "last_step": last_step_pairs,
+    "probe": probe_table,
+    "rho_sweep": rho_sweep,
+    "latency": latency_table,
+}
+
+
+if __name__ == "__main__":
+    import argparse
+    import contextlib
+    import io
+    import re
+
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--dir", type=Path, default=RESULTS, help="folder of JSON documents; plots are written there too")
+    ap.add_argument("--write", type=Path, default=None,
+                    help="fill experiments/results_template.md's {{markers}} and write it here (docs/results.md)")
+    ap.add_argument("--no-plots", action="store_true", help="tables only; leave the PNGs as they are")
+    args = ap.parse_args()
+    RESULTS = args.dir.resolve()
+    PLOTS = not args.no_plots
+    out = {}
+    for name, fill in SECTIONS.items():
+        buf = io.StringIO()
+        with contextlib.redirect_stdout(buf):
+            fill()
+        out[name] = buf.getvalue().strip("\n")
+    if args.write:
+        template = (Path(__file__).with_name("results_template.md")).read_text()
+        args.write.write_text(re.sub(r"\{\{(\w+)\}\}", lambda m: out[m.group(1)], template))
+    else:
+        for name, text in out.items():
+            print(f"## {name}\n\n{text}\n")

@@ -106,8 +106,8 @@ def last_step() -> list[tuple[str, str]]:
 
 # Matched-budget variants of pour's shipped run (80 epochs, MLP+residual, sample), one setting
 # changed each: experiment 1's scene-cloud row, experiment 2's encoder and prediction rows.
-POUR_VARIANTS = {"scene": "--obs scene --prediction sample", "dp3_mlp": "--encoder dp3_mlp --prediction sample",
-                 "pointnet": "--encoder pointnet --prediction sample"}
+POUR_VARIANTS = {"dp3_mlp": "--encoder dp3_mlp --prediction sample", "pointnet": "--encoder pointnet --prediction sample",
+                 "scene": "--obs scene --prediction sample"}  # the scene run last: 1024 points, several times slower
 
 
 def matched_pour() -> list[tuple[str, str]]:
