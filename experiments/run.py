@@ -77,7 +77,7 @@ def pour_generalisation() -> list[tuple[str, str]]:
 
 
 def pour_q020() -> list[tuple[str, str]]:
-    """Q* = 0.20 m (the carried bowl's reach: held by its rim, it extends 13 cm beyond the grasp
+    """Q* = 0.20 m (the carried bowl's reach: held by its rim, its far edge is 16 cm from the grasp
     point) on pour: its own rho calibration (not written into the checkpoint), then the five
     obstacles, and the bottle and the kettle without the final step's guidance."""
     c = ckpt("pour")
