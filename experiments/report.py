@@ -48,13 +48,14 @@ def success_table() -> None:
 
 
 # Matched budget on pour (80 epochs, lr 3e-4, seed 0; each run differs from the shipped one,
-# the first row, in one setting).
-MATCHED = (("object-centric cloud (256 pts)", "MLP+residual", "sample", "pour_success"),
-           ("scene cloud (1024 pts, DP3's input)", "MLP+residual", "sample", "pour_scene_success"),
-           ("RGB 120x120 (DP's input)", "ResNet-18", "sample", None),
-           ("object-centric cloud (256 pts)", "DP3 MLP", "sample", "pour_dp3_mlp_success"),
-           ("object-centric cloud (256 pts)", "PointNet", "sample", "pour_pointnet_success"),
-           ("object-centric cloud (256 pts)", "MLP+residual", "epsilon", "pour80_success"))
+# the first row, in one setting): labels, the evaluation document, the training summary
+# (train_pour80 is the first round's runs/train/pour, epsilon, before its continuation).
+MATCHED = (("object-centric cloud (256 pts)", "MLP+residual", "sample", "pour_success", "train_pour_sample"),
+           ("scene cloud (1024 pts, DP3's input)", "MLP+residual", "sample", "pour_scene_success", "train_pour_scene"),
+           ("RGB 120x120 (DP's input)", "ResNet-18", "sample", None, None),
+           ("object-centric cloud (256 pts)", "DP3 MLP", "sample", "pour_dp3_mlp_success", "train_pour_dp3_mlp"),
+           ("object-centric cloud (256 pts)", "PointNet", "sample", "pour_pointnet_success", "train_pour_pointnet"),
+           ("object-centric cloud (256 pts)", "MLP+residual", "epsilon", "pour80_success", "train_pour80"))
 
 
 def matched_table() -> None:
@@ -63,10 +64,9 @@ def matched_table() -> None:
         return
     print("| observation | encoder | prediction | episodes | success | training (s) | final loss |\n|---|---|---|---|---|---|---|")
     labels, rates = [], []
-    for obs, enc, pred, name in MATCHED:
+    for obs, enc, pred, name, train in MATCHED:
         doc = load(name) if name else None
-        train = {"pour_success": "train_pour_sample"}.get(name, "train_" + (name or "").removesuffix("_success"))
-        run = load(train) if name else None  # train_pour80: runs/train/pour's summary (the first round)
+        run = load(train) if train else None
         secs = f"{run['seconds']:.0f}" if run else "-"
         loss = f"{run['final_loss']:.4f}" if run else "-"
         if doc:
