@@ -104,20 +104,33 @@ def last_step() -> list[tuple[str, str]]:
             for t in ("brush", "tape_to_drawer") for o in ("bottle", "kettle")]
 
 
-# Matched-budget variants of pour's shipped run (80 epochs, MLP+residual, sample), one setting
-# changed each: experiment 1's scene-cloud row, experiment 2's encoder and prediction rows.
-POUR_VARIANTS = {"dp3_mlp": "--encoder dp3_mlp --prediction sample", "pointnet": "--encoder pointnet --prediction sample",
-                 "scene": "--obs scene --prediction sample"}  # the scene run last: 1024 points, several times slower
+# Matched-budget variants of a task's shipped run (its epochs, MLP+residual, sample), one setting
+# changed each: experiment 2's encoder rows (pour and brush) and experiment 1's scene-cloud row
+# (every task: DP3's own encoder on DP3's scene cloud, 512 points drawn by farthest-point sampling
+# from the stored 1,024, as DP3 does for its MetaWorld tasks).
+ENCODER_VARIANTS = {"dp3_mlp": "--encoder dp3_mlp --prediction sample", "pointnet": "--encoder pointnet --prediction sample"}
+SCENE = "--obs scene --encoder dp3_mlp --points 512 --prediction sample"
+# Epsilon prediction at the same budget is the first round's run of the task (runs/train/<task>,
+# 80 epochs; pour's before its continuation), evaluated again under the current rules.
+EPSILON_RUNS = {"pour": ("pour80_success", "runs/train/pour"), "brush": ("brush_epsilon_success", "runs/train/brush")}
 
 
-def matched_pour() -> list[tuple[str, str]]:
-    # epsilon at the same budget is runs/train/pour (the first round's 80 epochs before its continuation)
-    cmds = [("pour80_success", f"eval success --task pour --checkpoint runs/train/pour/checkpoint --episodes {EVAL_EPISODES} --json")]
-    for name, flags in POUR_VARIANTS.items():
-        run = f"runs/train/pour_{name}"
-        cmds.append((f"train_pour_{name}", train_cmd("pour", run, 80, flags)))
-        cmds.append((f"pour_{name}_success", f"eval success --task pour --checkpoint {run}/checkpoint --episodes {EVAL_EPISODES} --json"))
+def variant(task: str, name: str, flags: str) -> list[tuple[str, str]]:
+    run = f"runs/train/{task}_{name}"
+    return [(f"train_{task}_{name}", train_cmd(task, run, EPOCHS[task], flags)),
+            (f"{task}_{name}_success", f"eval success --task {task} --checkpoint {run}/checkpoint --episodes {EVAL_EPISODES} --json")]
+
+
+def matched(task: str) -> list[tuple[str, str]]:
+    name, run = EPSILON_RUNS[task]
+    cmds = [(name, f"eval success --task {task} --checkpoint {run}/checkpoint --episodes {EVAL_EPISODES} --json")]
+    for v, flags in ENCODER_VARIANTS.items():
+        cmds += variant(task, v, flags)
     return cmds
+
+
+def scene_baseline() -> list[tuple[str, str]]:
+    return [c for t in ("pour", "brush", "bottle_upright", "tape_to_drawer") for c in variant(t, "scene", SCENE)]
 
 
 GROUPS = {
@@ -129,7 +142,9 @@ GROUPS = {
     "bottle_upright": lambda: task_group("bottle_upright", ()),
     "train_shipped": lambda: [shipped_train(t) for t in ("brush", "tape_to_drawer", "bottle_upright")],
     "last_step": last_step,
-    "matched_pour": matched_pour,
+    "matched_pour": lambda: matched("pour"),
+    "matched_brush": lambda: matched("brush"),
+    "scene_baseline": scene_baseline,
 }
 
 

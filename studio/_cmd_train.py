@@ -47,6 +47,25 @@ def read_episodes(path: str | Path, task: str, obs: str) -> tuple[list[dict[str,
     return episodes, indices, info
 
 
+def resample_clouds(episodes: list[dict[str, Any]], key: str, n: int) -> list[dict[str, Any]]:
+    """Each step's cloud ``key`` farthest-point sampled down to ``n`` points (as the workcell
+    samples its observations, so a policy trained on them sees the same kind of cloud at run time).
+
+    Raises:
+        CliError: ``n`` is not between 1 and the stored cloud's size.
+    """
+    import numpy as np
+
+    from sim.perception import farthest_point_sample
+
+    stored = episodes[0][key].shape[1]
+    if not 1 <= n <= stored:
+        raise CliError(f"--points must be between 1 and the stored {key}'s {stored} points, got {n}")
+    if n == stored:
+        return episodes
+    return [{**ep, key: np.stack([farthest_point_sample(np.asarray(c), n)[0] for c in ep[key]])} for ep in episodes]
+
+
 def _train(args: argparse.Namespace) -> int:
     if args.epochs < 1 or args.batch_size < 1:
         raise CliError(f"--epochs and --batch-size must be at least 1, got {args.epochs} and {args.batch_size}")
@@ -54,7 +73,11 @@ def _train(args: argparse.Namespace) -> int:
         raise CliError(f"--checkpoint-every must be 0 (off) or a number of epochs, got {args.checkpoint_every}")
     if args.threads is not None and args.threads < 1:
         raise CliError(f"--threads must be at least 1, got {args.threads}")
+    if args.points is not None and args.obs == "rgb":
+        raise CliError("--points resamples a point cloud; --obs rgb trains on images")
     episodes, indices, info = read_episodes(args.demos, args.task, args.obs)
+    if args.points is not None:
+        episodes = resample_clouds(episodes, VISUAL_KEYS[args.obs], args.points)
     import policy  # torch: only once the store is known to be usable
     visual = episodes[0][VISUAL_KEYS[args.obs]]
     shape: dict[str, Any] = {"image_size": tuple(visual.shape[1:3])} if args.obs == "rgb" else {"n_points": visual.shape[1]}
@@ -104,6 +127,8 @@ def register(commands: argparse._SubParsersAction, bench: argparse._SubParsersAc
     p.add_argument("--epochs", type=int, default=100, help="passes over all training windows")
     p.add_argument("--obs", choices=sorted(VISUAL_KEYS), default="points",
                    help="points: object-centric cloud; scene: DP3 scene cloud; rgb: images")
+    p.add_argument("--points", type=int, default=None,
+                   help="farthest-point sample each stored cloud down to this many points (default: as stored)")
     p.add_argument("--encoder", default=None,
                    help="mlp_residual (default for clouds), dp3_mlp, pointnet, resnet18 (rgb)")
     p.add_argument("--prediction", choices=("epsilon", "sample"), default="sample",

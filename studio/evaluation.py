@@ -65,7 +65,9 @@ def _episode_chunk(spec: EvalSpec, seeds: Sequence[int]) -> list[list[dict[str, 
     envs = []
     try:
         for _ in spec.modes:
-            envs.append(Env(spec.task, camera=spec.camera, n_points=model.config.n_points, scene_cloud=needs_scene))
+            # the cloud size the model was trained on (the object cloud's, or the DP3 scene cloud's)
+            size = {"n_scene_points": model.config.n_points} if needs_scene else {}
+            envs.append(Env(spec.task, camera=spec.camera, n_points=model.config.n_points, scene_cloud=needs_scene, **size))
         loop = ClosedLoop(model, envs, guidance=params, record_history=False)
         obstacles = [ObstacleRequest.parse(spec.obstacle, spec.at, scale=spec.obstacle_scale)] if spec.obstacle else []
         limit = spec.max_steps or envs[0].max_steps

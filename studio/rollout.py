@@ -181,6 +181,10 @@ class ClosedLoop:
             if obs.rgb is None:
                 raise ValueError("an image policy needs rendering envs (render=True)")
             visual = np.asarray(obs.rgb, np.uint8)
+        if kind != "rgb" and len(visual) != self.config.n_points:
+            raise ValueError(f"the policy was trained on {self.config.n_points}-point clouds but the env gives "
+                             f"{len(visual)} points: build it with n_points (or n_scene_points for a scene policy) "
+                             f"= {self.config.n_points}")
         return {self._visual_key: visual, STATE: np.asarray(obs.state, np.float32)}
 
     # ----- the loop -----

@@ -163,3 +163,25 @@ def test_train_on_a_two_episode_store_writes_a_loadable_checkpoint(store_path: P
     assert action.shape == (10,) and np.all(np.isfinite(action))
     err = json.loads(run_cli("train", "--task", "pour", "--demos", store_path, "--out", run, "--json", expect=2).stdout)
     assert "holds no episode of task 'pour'" in err["error"]
+
+
+@pytest.mark.slow
+def test_scene_baseline_trains_on_resampled_clouds_and_evaluates_at_their_size(store_path: Path, tmp_path: Path) -> None:
+    """The DP3 baseline's recipe: `--obs scene --points N` trains on N-point scene clouds, and
+    `eval success` builds the workcell's scene cloud at the checkpoint's N."""
+    run = tmp_path / "scene"
+    doc = json.loads(run_cli("train", "--task", TASK, "--demos", store_path, "--out", run, "--epochs", 1, "--obs", "scene",
+                             "--encoder", "dp3_mlp", "--points", 128, "--batch-size", 8, "--preset", "micro",
+                             "--threads", 1, "--json", "--no-progress").stdout)
+    config = json.loads((Path(doc["checkpoint"]) / "config.json").read_text())["config"]
+    assert config["obs_type"] == "scene" and config["n_points"] == 128 and config["encoder"] == "dp3_mlp"
+    out = json.loads(run_cli("eval", "success", "--task", TASK, "--checkpoint", doc["checkpoint"], "--episodes", 1,
+                             "--json").stdout)  # the closed loop refuses a cloud of another size
+    assert out["episodes"] == 1 and out["per_episode"][0]["steps"] > 0
+    for bad, why in ((0, "between 1 and the stored scene_point_cloud's"), (99999, "between 1 and the stored")):
+        err = json.loads(run_cli("train", "--task", TASK, "--demos", store_path, "--out", run, "--obs", "scene",
+                                 "--points", bad, "--json", expect=2).stdout)
+        assert why in err["error"]
+    err = json.loads(run_cli("train", "--task", TASK, "--demos", store_path, "--out", run, "--obs", "rgb",
+                             "--points", 64, "--json", expect=2).stdout)
+    assert "--obs rgb trains on images" in err["error"]
