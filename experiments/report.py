@@ -40,61 +40,101 @@ def pct(x: float) -> str:
     return f"{100 * x:.0f}%"
 
 
+# Experiment 1's columns: observation, its encoder, the evaluation document of task T.
+REPRESENTATIONS = (("object-centric cloud", "MLP+residual, 256 pts", "{}_success"),
+                   ("scene cloud (DP3)", "DP3 MLP, 512 pts", "{}_scene_success"),
+                   ("RGB (DP)", "ResNet-18, 120x120", None))
+
+
 def success_table() -> None:
-    print("| task | episodes | success |\n|---|---|---|")
+    head = " | ".join(f"{obs}: {enc}" for obs, enc, _ in REPRESENTATIONS)
+    print(f"| task | episodes | {head} |\n|---|---|" + "---|" * len(REPRESENTATIONS))
+    rates: dict[str, list[float]] = {obs: [] for obs, _, _ in REPRESENTATIONS}
     for task in TASKS:
-        doc = load(f"{task}_success")
-        print(f"| {task} | {doc['episodes']} | {pct(doc['success_rate'])} |" if doc else f"| {task} | - | not run |")
+        cells, episodes = [], "-"
+        for obs, _, pattern in REPRESENTATIONS:
+            doc = load(pattern.format(task)) if pattern else None
+            if doc:
+                episodes = str(doc["episodes"])
+                rates[obs].append(doc["success_rate"])
+            cells.append(pct(doc["success_rate"]) if doc else "not run")
+        print(f"| {task} | {episodes} | " + " | ".join(cells) + " |")
+    print("| **mean** | | " + " | ".join(
+        (f"**{pct(sum(r) / len(r))}**" + ("" if len(r) == len(TASKS) else f" ({len(r)} tasks)")) if r else "-"
+        for r in rates.values()) + " |")
+    measured = [(obs, r) for obs, r in rates.items() if r]
+    if len(measured) > 1:
+        fig, ax = plt.subplots(figsize=(6.5, 3.2))
+        width = 0.8 / len(measured)
+        for j, (obs, _) in enumerate(measured):
+            pattern = next(p for o, _, p in REPRESENTATIONS if o == obs)
+            vals = [(load(pattern.format(t)) or {}).get("success_rate", 0.0) for t in TASKS]
+            ax.bar([i + (j - (len(measured) - 1) / 2) * width for i in range(len(TASKS))], vals, width, label=obs)
+        ax.set_xticks(range(len(TASKS)), TASKS, fontsize=8)
+        ax.set_ylim(0, 1.05)
+        ax.set_ylabel("success (20 episodes)")
+        ax.set_title("observation type, same U-Net and budget", fontsize=9)
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        save(fig, "representation.png")
+        plt.close(fig)
 
 
-# Matched budget on pour (80 epochs, lr 3e-4, seed 0; each run differs from the shipped one,
-# the first row, in one setting): labels, the evaluation document, the training summary
-# (train_pour80 is the first round's runs/train/pour, epsilon, before its continuation).
-MATCHED = (("object-centric cloud (256 pts)", "MLP+residual", "sample", "pour_success", "train_pour_sample"),
-           ("scene cloud (1024 pts, DP3's input)", "MLP+residual", "sample", "pour_scene_success", "train_pour_scene"),
-           ("RGB 120x120 (DP's input)", "ResNet-18", "sample", None, None),
-           ("object-centric cloud (256 pts)", "DP3 MLP", "sample", "pour_dp3_mlp_success", "train_pour_dp3_mlp"),
-           ("object-centric cloud (256 pts)", "PointNet", "sample", "pour_pointnet_success", "train_pour_pointnet"),
-           ("object-centric cloud (256 pts)", "MLP+residual", "epsilon", "pour80_success", "train_pour80"))
+# Experiment 2 at one budget per task (each task's shipped epochs, lr 3e-4, seed 0; each row
+# differs from the shipped run, the first, in one setting): labels, then per task the evaluation
+# document and the training summary (the epsilon rows are the first round's runs/train/<task>).
+MATCHED = (("MLP+residual", "sample", {t: (f"{t}_success", f"train_{t}_sample") for t in ("pour", "brush")}),
+           ("DP3 MLP", "sample", {t: (f"{t}_dp3_mlp_success", f"train_{t}_dp3_mlp") for t in ("pour", "brush")}),
+           ("PointNet", "sample", {t: (f"{t}_pointnet_success", f"train_{t}_pointnet") for t in ("pour", "brush")}),
+           ("MLP+residual", "epsilon", {"pour": ("pour80_success", "train_pour80"),
+                                        "brush": ("brush_epsilon_success", "train_brush_epsilon")}))
+MATCHED_TASKS = ("pour", "brush")
 
 
 def matched_table() -> None:
     if not load("pour80_success"):  # only the second round has the matched runs
         print("Not run in this round.")
         return
-    print("| observation | encoder | prediction | episodes | success | training (s) | final loss |\n|---|---|---|---|---|---|---|")
-    labels, rates = [], []
-    for obs, enc, pred, name, train in MATCHED:
-        doc = load(name) if name else None
-        run = load(train) if train else None
-        secs = f"{run['seconds']:.0f}" if run else "-"
-        loss = f"{run['final_loss']:.4f}" if run else "-"
-        if doc:
-            print(f"| {obs} | {enc} | {pred} | {doc['episodes']} | {pct(doc['success_rate'])} | {secs} | {loss} |")
-            labels.append(f"{obs.split(' (')[0]}\n{enc}, {pred}")
-            rates.append(doc["success_rate"])
-        else:
-            print(f"| {obs} | {enc} | {pred} | - | not run | - | - |")
-    if rates:
-        fig, ax = plt.subplots(figsize=(max(6, 1.5 * len(rates)), 3.2))
-        ax.bar(range(len(rates)), rates, color="#4c72b0")
-        ax.set_xticks(range(len(rates)), labels, fontsize=7)
-        ax.set_ylim(0, 1.0)
-        ax.set_ylabel("success (20 episodes)")
-        ax.set_title("pour, 80 epochs each: representation, encoder, prediction", fontsize=9)
-        fig.tight_layout()
-        save(fig, "matched_pour.png")
-        plt.close(fig)
+    print("| encoder | prediction | " + " | ".join(f"{t}: success | {t}: training (s), final loss" for t in MATCHED_TASKS)
+          + " | mean |\n|---|---|" + "---|---|" * len(MATCHED_TASKS) + "---|")
+    bars = []
+    for enc, pred, docs in MATCHED:
+        cells, rates = [], []
+        for t in MATCHED_TASKS:
+            name, train = docs[t]
+            doc, run = load(name), load(train)
+            cells.append(pct(doc["success_rate"]) if doc else "not run")
+            cells.append(f"{run['seconds']:.0f}, {run['final_loss']:.4f}" if run else "-")
+            if doc:
+                rates.append(doc["success_rate"])
+        mean = pct(sum(rates) / len(rates)) if len(rates) == len(MATCHED_TASKS) else "-"
+        print(f"| {enc} | {pred} | " + " | ".join(cells) + f" | **{mean}** |")
+        bars.append((f"{enc}, {pred}", [(load(docs[t][0]) or {}).get("success_rate") for t in MATCHED_TASKS]))
+    fig, ax = plt.subplots(figsize=(6.5, 3.2))
+    width = 0.8 / len(MATCHED_TASKS)
+    for j, t in enumerate(MATCHED_TASKS):
+        ax.bar([i + (j - (len(MATCHED_TASKS) - 1) / 2) * width for i in range(len(bars))],
+               [v[j] or 0.0 for _, v in bars], width, label=t)
+    ax.set_xticks(range(len(bars)), [label.replace(", ", "\n") for label, _ in bars], fontsize=7)
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("success (20 episodes)")
+    ax.set_title("encoder and prediction type at one budget per task", fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    save(fig, "matched.png")
+    plt.close(fig)
 
 
 def generalisation_table() -> None:
-    rows = [("front camera (training view)", "pour_success"), ("camera front_left", "pour_success_camera_front_left"),
-            ("camera front_right", "pour_success_camera_front_right"), ("clutter (4 distractors)", "pour_success_clutter"),
-            ("similar (2 look-alikes)", "pour_success_similar"), ("instance (other geometry)", "pour_success_instance")]
-    print("| pour, condition | episodes | success |\n|---|---|---|")
+    rows = [("front camera (training view)", "success"), ("camera front_left", "success_camera_front_left"),
+            ("camera front_right", "success_camera_front_right"), ("clutter (4 distractors)", "success_clutter"),
+            ("similar (2 look-alikes)", "success_similar"), ("instance (other geometry)", "success_instance")]
+    runs = (("object-centric", "pour"), ("scene cloud (DP3)", "pour_scene"), ("RGB (DP)", None))
+    print("| pour, condition | episodes | " + " | ".join(label for label, _ in runs) + " |\n|---|---|" + "---|" * len(runs))
     for label, name in rows:
-        doc = load(name)
-        print(f"| {label} | {doc['episodes']} | {pct(doc['success_rate'])} |" if doc else f"| {label} | - | not run |")
+        docs = [load(f"{run}_{name}") if run else None for _, run in runs]
+        episodes = next((str(d["episodes"]) for d in docs if d), "-")
+        print(f"| {label} | {episodes} | " + " | ".join(pct(d["success_rate"]) if d else "not run" for d in docs) + " |")
 
 
 def avoidance_rows(prefix: str = "", suffix: str = "", tasks=("pour", "brush", "tape_to_drawer")) -> list[tuple[str, str, dict]]:
@@ -137,6 +177,29 @@ def avoidance_table(rows: list[tuple[str, str, dict]], plot: str, title: str) ->
     fig.tight_layout()
     save(fig, plot)
     plt.close(fig)
+
+
+def parts_table(prefix: str = "") -> None:
+    """Which part of the robot touched the obstacle: control steps with a contact, summed over
+    each setting's episodes (a step may count for two parts), per mode."""
+    rows = []
+    for task in ("pour", "brush", "tape_to_drawer"):
+        for o in OBSTACLES:
+            doc = load(f"{task}_{prefix}avoid_{o}")
+            if doc and all("collision_parts" in r for ep in doc["per_episode"] for r in ep):
+                rows.append((task, o, doc))
+    if not rows:
+        print("Not recorded in these documents (evaluations before collision parts were recorded).")
+        return
+    print("| task | obstacle | mode | steps in contact | arm | gripper | grasped object |\n|---|---|---|---|---|---|---|")
+    for task, o, doc in rows:
+        for m in MODES:
+            eps = [r for ep in doc["per_episode"] for r in ep if r["mode"] == m]
+            if not eps:
+                continue
+            parts = {k: sum(r["collision_parts"].get(k, 0) for r in eps) for k in ("arm", "gripper", "grasped")}
+            print(f"| {task} | {o} | {m} | {sum(r['collision_steps'] for r in eps)} | {parts['arm']} | "
+                  f"{parts['gripper']} | {parts['grasped']} |")
 
 
 def rho_sweep() -> None:
@@ -234,6 +297,7 @@ SECTIONS = {
                                          "calibrated rho, Q* = 0.10 m; 10 evaluation episodes per setting"),
     "avoidance_q020": lambda: avoidance_table(avoidance_rows("q020_", "", ("pour",)), "avoidance_q020.png",
                                               "pour, Q* = 0.20 m, rho from pour_calibrate_q020; 10 episodes per setting"),
+    "parts": parts_table,
     "last_step": last_step_pairs,
     "probe": probe_table,
     "rho_sweep": rho_sweep,

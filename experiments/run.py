@@ -67,11 +67,12 @@ def task_group(task: str, obstacles: tuple[str, ...], calib_episodes: int = 4) -
     return cmds
 
 
-def pour_generalisation() -> list[tuple[str, str]]:
-    c = ckpt("pour")
-    cmds = [(f"pour_success_camera_{cam}", f"eval success --task pour --checkpoint {c} --camera {cam} --episodes {GEN_EPISODES} --json")
+def pour_generalisation(run: str = "pour") -> list[tuple[str, str]]:
+    """Experiment 3 for one of pour's policies: ``pour`` (shipped) or ``pour_scene`` (the DP3 baseline)."""
+    c = ckpt("pour") if run == "pour" else f"runs/train/{run}/checkpoint"
+    cmds = [(f"{run}_success_camera_{cam}", f"eval success --task pour --checkpoint {c} --camera {cam} --episodes {GEN_EPISODES} --json")
             for cam in ("front_left", "front_right")]
-    cmds += [(f"pour_success_{pert}", f"eval success --task pour --checkpoint {c} --perturb {pert} --episodes {GEN_EPISODES} --json")
+    cmds += [(f"{run}_success_{pert}", f"eval success --task pour --checkpoint {c} --perturb {pert} --episodes {GEN_EPISODES} --json")
              for pert in ("clutter", "similar", "instance")]
     return cmds
 
@@ -136,6 +137,7 @@ def scene_baseline() -> list[tuple[str, str]]:
 GROUPS = {
     "pour": lambda: task_group("pour", OBSTACLES),
     "pour_generalisation": pour_generalisation,
+    "pour_generalisation_scene": lambda: pour_generalisation("pour_scene"),
     "pour_q020": pour_q020,
     "brush": lambda: task_group("brush", ("bottle", "kettle")),
     "tape_to_drawer": lambda: task_group("tape_to_drawer", ("bottle", "kettle")),

@@ -28,11 +28,15 @@ import pybullet as p
 from sim import objects as lib
 from sim.camera import Camera, make_camera
 from sim.perception import farthest_point_sample, scene_points, segment_points
-from sim.robot import WORKSPACE_HIGH, WORKSPACE_LOW, Panda
+from sim.robot import HAND_LINK, WORKSPACE_HIGH, WORKSPACE_LOW, Panda
 from sim.rotations import quat_to_matrix, rot6d_to_quat
 from sim.tasks.base import Task, Waypoint
 from sim.types import ACTION_DIM, Observation, StepInfo
 from sim.vocabulary import CATEGORIES, COLORS
+
+# What can touch an obstacle: the arm's links (base to flange), the hand and fingers, or the
+# grasped object (a collision is any of them; StepInfo.colliding_parts says which).
+COLLISION_PARTS = ("arm", "gripper", "grasped")
 
 PHYSICS_HZ = 240
 IK_DIVERGED = 0.05  # metres of IK residual that count as an unreachable target
@@ -369,6 +373,7 @@ class Env:
         self._commanded = (self.robot.tcp_pose()[0], self.robot.tcp_pose()[1], 0.0)
         self._ik_bad_steps = 0
         self._collisions = 0
+        self._part_collisions = dict.fromkeys(COLLISION_PARTS, 0)
         self.lost_contents = []
         return self.observe()
 
@@ -395,6 +400,7 @@ class Env:
             robot.command_gripper(close)
         graspable = [o.body for o in self.objects.values() if o.role != "content" and not o.spec.static]
         collided: set[str] = set()
+        parts: set[str] = set()
         clearance = math.inf
         for s in range(self.substeps):
             p.stepSimulation(physicsClientId=self.cid)
@@ -402,7 +408,9 @@ class Env:
                 robot.try_attach(graspable)
             self.task.on_substep(self)
             if s % 4 == 3 or s == self.substeps - 1:  # every 1/60 s
-                collided |= self._obstacle_contacts()
+                hit, touching = self._obstacle_contacts()
+                collided |= hit
+                parts |= touching
                 clearance = min(clearance, self.min_clearance())
         self.step_count += 1
         reached = robot.tcp_pose()[0]
@@ -415,10 +423,13 @@ class Env:
         success = bool(self.task.success(self))
         if collided:
             self._collisions += 1
+        for part in parts:
+            self._part_collisions[part] += 1
         info = StepInfo(
             success=success,
             collision=bool(collided),
             colliding_obstacles=sorted(collided),
+            colliding_parts=[c for c in COLLISION_PARTS if c in parts],
             min_clearance=clearance,
             clipped=clipped,
             target_error=error,
@@ -461,15 +472,24 @@ class Env:
             bodies.append(self.robot.grasped_body)
         return bodies
 
-    def _obstacle_contacts(self) -> set[str]:
-        hit = set()
+    def _obstacle_contacts(self) -> tuple[set[str], set[str]]:
+        """The obstacles touched now, and which of COLLISION_PARTS touched them."""
+        hit, parts = set(), set()
+        grasped = self.robot.grasped_body
         for name in self.names_by_role("obstacle"):
             ob = self.objects[name].body
             for b in self._moving_bodies():
-                if b != ob and p.getContactPoints(b, ob, physicsClientId=self.cid):
-                    hit.add(name)
-                    break
-        return hit
+                if b == ob:
+                    continue
+                contacts = p.getContactPoints(b, ob, physicsClientId=self.cid)
+                if not contacts:
+                    continue
+                hit.add(name)
+                if b == grasped:
+                    parts.add("grasped")
+                else:  # contact[3]: the robot's link (-1 base .. 7 flange: arm; the hand and fingers after)
+                    parts.update("gripper" if c[3] >= HAND_LINK else "arm" for c in contacts)
+        return hit, parts
 
     def min_clearance(self, max_distance: float = 1.0) -> float:
         """Metres between the robot (or the grasped object) and the nearest obstacle."""
@@ -488,6 +508,11 @@ class Env:
     def collision_steps(self) -> int:
         """Control steps since reset during which an obstacle was touched."""
         return self._collisions
+
+    @property
+    def collision_parts(self) -> dict[str, int]:
+        """Per part of COLLISION_PARTS, the control steps since reset in which it touched an obstacle."""
+        return dict(self._part_collisions)
 
     # Observation ------------------------------------------------------------------------------------
 

@@ -78,3 +78,4 @@ class StepInfo:
     target_error: float  # metres between the commanded and the reached grasp point
     done: bool
     reason: str | None = None  # why the episode ended early ("object left the table", ...)
+    colliding_parts: list[str] = field(default_factory=list)  # of "arm", "gripper", "grasped" (sim.env.COLLISION_PARTS)

@@ -40,6 +40,7 @@ class SideFigures:
 
     step: int = 0
     collisions: int = 0  # control steps during which an obstacle was touched
+    collision_parts: dict[str, int] = field(default_factory=dict)  # the same, per part (arm, gripper, grasped)
     min_clearance: float = math.inf  # metres, over the rollout so far
     clearance: float = math.inf  # metres, at the last step
     success: bool = False
@@ -49,7 +50,8 @@ class SideFigures:
     def to_dict(self) -> dict[str, Any]:
         """Plain-JSON form (infinite clearance as None)."""
         finite = lambda x: None if not math.isfinite(x) else round(float(x), 4)  # noqa: E731
-        return {"step": self.step, "collisions": self.collisions, "min_clearance": finite(self.min_clearance),
+        return {"step": self.step, "collisions": self.collisions, "collision_parts": dict(self.collision_parts),
+                "min_clearance": finite(self.min_clearance),
                 "clearance": finite(self.clearance), "success": self.success, "done": self.done,
                 "reason": self.reason}
 
@@ -263,6 +265,7 @@ class ClosedLoop:
             f = side.figures
             f.step += 1
             f.collisions = side.env.collision_steps
+            f.collision_parts = side.env.collision_parts
             f.clearance = info.min_clearance
             f.min_clearance = min(f.min_clearance, info.min_clearance)
             f.success = f.success or info.success

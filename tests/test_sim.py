@@ -317,9 +317,36 @@ def test_mesh_file_obstacle_loads_moves_and_counts_collisions(tmp_path):
         clearance = min(clearance, info.min_clearance)
     assert hit == {name} and clearance < 0.005
     assert env.collision_steps > 0
+    # Nothing is grasped: the robot's own links touched it (the wrist, which leads the hand).
+    parts = env.collision_parts
+    assert parts["grasped"] == 0 and 0 < parts["arm"] + parts["gripper"] <= 2 * env.collision_steps
     # Removing it clears the obstacle cloud.
     env.remove_object(name)
     assert len(env.observe().obstacle_points) == 0
+
+
+def test_collisions_say_which_part_touched_the_obstacle():
+    """The pour expert carries the bowl by its rim through a kettle placed on its path: the
+    bowl, not the hand, is what hits it (why an end-effector cost needs Q* of the bowl's reach)."""
+    from sim.rollout import expert_policy
+
+    env = sim.Env("pour", render=False)
+    obs = env.reset(0, obstacles=["kettle"])
+    act, parts = expert_policy(env), set()
+    for _ in range(env.max_steps):
+        action = act(obs)
+        if action is None:
+            break
+        obs, info = env.step(action)
+        parts |= set(info.colliding_parts)
+        assert set(info.colliding_parts) <= set(sim.env.COLLISION_PARTS)
+        assert info.collision == bool(info.colliding_parts)
+    counts = env.collision_parts
+    assert parts == {"grasped"} and counts["grasped"] == env.collision_steps > 0
+    assert counts["arm"] == counts["gripper"] == 0
+    env.reset(0)  # a new episode starts from zero
+    assert env.collision_parts == {"arm": 0, "gripper": 0, "grasped": 0}
+    env.close()
 
 
 def test_automatic_obstacle_sits_on_the_path_clear_of_targets():
