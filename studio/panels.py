@@ -26,6 +26,7 @@ from typing import Any, Callable
 import numpy as np
 
 from policy import GUIDANCE_MODES, GuidanceParams
+from studio.rollout import collisions_text
 from studio.state import SIDE_LABELS, SPEEDS
 
 RECORDINGS = Path("runs/recordings")
@@ -362,7 +363,7 @@ class Panels:
         for side in snap["sides"]:
             clear = "-" if side["min_clearance"] is None else f"{side['min_clearance'] * 100:.1f} cm"
             lines.append(f"- **{side['label']}** ({side['guidance']['mode']}, rho {side['guidance']['rho']:.3f}): "
-                         f"collisions {side['collisions']} · min clearance {clear} · "
+                         f"collisions {collisions_text(side['collisions'], side['collision_parts'])} · min clearance {clear} · "
                          f"{'SUCCESS' if side['success'] else ('failed' if side['done'] else 'not done yet')}")
         return "\n".join(lines)
 
@@ -483,3 +484,4 @@ def embed_html(recording: bytes) -> str:
     script = f'<script>window.__VISER_EMBED_DATA__="{data}";window.__VISER_EMBED_CONFIG__={{darkMode:false}};</script>'
     head = client.index("</head>")
     return client[:head] + script + client[head:]
+

@@ -34,6 +34,12 @@ from policy import STATE, DiffusionPolicyModel, GuidanceParams, SampleResult, cl
 from policy.diffusion import OBS_KEY
 
 
+def collisions_text(collisions: int, parts: dict[str, int]) -> str:
+    """``"12 (grasped 9, arm 3)"``: steps in contact and, when any, which parts touched an obstacle."""
+    touched = ", ".join(f"{k} {v}" for k, v in parts.items() if v)
+    return f"{collisions} ({touched})" if touched else str(collisions)
+
+
 @dataclass
 class SideFigures:
     """Live figures of one side: what the audience reads next to each simulation."""
@@ -46,6 +52,9 @@ class SideFigures:
     success: bool = False
     done: bool = False
     reason: str | None = None
+
+    def collisions_text(self) -> str:
+        return collisions_text(self.collisions, self.collision_parts)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-JSON form (infinite clearance as None)."""

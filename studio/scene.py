@@ -375,7 +375,7 @@ class Scene:
         setting = "UNGUIDED" if not g.active else f"GUIDED {g.mode} rho={g.rho:.3f} Q*={g.q_star:.2f}"
         clear = "-" if f.min_clearance == float("inf") else f"{f.min_clearance * 100:.1f} cm"
         done = "SUCCESS" if f.success else ("failed" if f.done else f"step {f.step}")
-        return f"{setting}\ncollisions {f.collisions} | min clearance {clear} | {done}"
+        return f"{setting}\ncollisions {f.collisions_text()} | min clearance {clear} | {done}"
 
     def _interpolate_robot(self, frame: Frame, now: float) -> None:
         prev, cur = self._prev_joints, self._cur_joints

@@ -66,6 +66,8 @@ def test_shipped_checkpoint_solves_a_guided_scene(task):
             env.close()
     if unguided_outcome == "collides":
         assert unguided.collisions > 0, f"{task} seed {seed}: the unguided policy no longer meets the {obstacle}"
+        touched = {k for k, v in unguided.collision_parts.items() if v}  # the live view says what touched it
+        assert touched and all(k in unguided.collisions_text() for k in touched)
     else:
         assert not unguided.success, f"{task} seed {seed}: the unguided policy now succeeds"
     assert clean.success, f"{task} seed {seed}, clean guidance: {clean.reason or 'ran out of steps'}"
