@@ -30,12 +30,12 @@ def main() -> None:
     from policy import load_model
     from sim import Env, ObstacleRequest
     from studio.evaluation import default_checkpoint
-    from studio.rollout import ClosedLoop
+    from studio.rollout import ClosedLoop, env_options
 
     torch.set_num_threads(1)
     ckpt = args.checkpoint or str(default_checkpoint("pour"))
     model = load_model(ckpt)
-    env = Env("pour", n_points=model.config.n_points)
+    env = Env("pour", **env_options(model.config))
     loop = ClosedLoop(model, [env], guidance=[model.config.guidance.replace(mode="none")], record_history=False)
     loop.reset(args.seed, obstacles=[ObstacleRequest.parse("bottle")], noise_seed=args.seed)
     for _ in range(args.steps_before):

@@ -46,6 +46,22 @@ REPRESENTATIONS = (("object-centric cloud", "MLP+residual, 256 pts", "{}_success
                    ("RGB (DP)", "ResNet-18, 120x120", None))
 
 
+def grouped_bars(groups: list[str], series: dict[str, list[float]], title: str, plot: str) -> None:
+    """One bar per (group, series) pair, the series side by side within each group; saved as ``plot``."""
+    fig, ax = plt.subplots(figsize=(6.5, 3.2))
+    width = 0.8 / len(series)
+    for j, (label, values) in enumerate(series.items()):
+        ax.bar([i + (j - (len(series) - 1) / 2) * width for i in range(len(groups))], values, width, label=label)
+    ax.set_xticks(range(len(groups)), groups, fontsize=7)
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("success (20 episodes)")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    save(fig, plot)
+    plt.close(fig)
+
+
 def success_table() -> None:
     head = " | ".join(f"{obs}: {enc}" for obs, enc, _ in REPRESENTATIONS)
     print(f"| task | episodes | {head} |\n|---|---|" + "---|" * len(REPRESENTATIONS))
@@ -62,22 +78,10 @@ def success_table() -> None:
     print("| **mean** | | " + " | ".join(
         (f"**{pct(sum(r) / len(r))}**" + ("" if len(r) == len(TASKS) else f" ({len(r)} tasks)")) if r else "-"
         for r in rates.values()) + " |")
-    measured = [(obs, r) for obs, r in rates.items() if r]
+    measured = {obs: [(load(p.format(t)) or {}).get("success_rate", 0.0) for t in TASKS]
+                for obs, _, p in REPRESENTATIONS if rates[obs]}
     if len(measured) > 1:
-        fig, ax = plt.subplots(figsize=(6.5, 3.2))
-        width = 0.8 / len(measured)
-        for j, (obs, _) in enumerate(measured):
-            pattern = next(p for o, _, p in REPRESENTATIONS if o == obs)
-            vals = [(load(pattern.format(t)) or {}).get("success_rate", 0.0) for t in TASKS]
-            ax.bar([i + (j - (len(measured) - 1) / 2) * width for i in range(len(TASKS))], vals, width, label=obs)
-        ax.set_xticks(range(len(TASKS)), TASKS, fontsize=8)
-        ax.set_ylim(0, 1.05)
-        ax.set_ylabel("success (20 episodes)")
-        ax.set_title("observation type, same U-Net and budget", fontsize=9)
-        ax.legend(fontsize=7)
-        fig.tight_layout()
-        save(fig, "representation.png")
-        plt.close(fig)
+        grouped_bars(list(TASKS), measured, "observation type, same U-Net and budget", "representation.png")
 
 
 # Experiment 2 at one budget per task (each task's shipped epochs, lr 3e-4, seed 0; each row
@@ -110,19 +114,9 @@ def matched_table() -> None:
         mean = pct(sum(rates) / len(rates)) if len(rates) == len(MATCHED_TASKS) else "-"
         print(f"| {enc} | {pred} | " + " | ".join(cells) + f" | **{mean}** |")
         bars.append((f"{enc}, {pred}", [(load(docs[t][0]) or {}).get("success_rate") for t in MATCHED_TASKS]))
-    fig, ax = plt.subplots(figsize=(6.5, 3.2))
-    width = 0.8 / len(MATCHED_TASKS)
-    for j, t in enumerate(MATCHED_TASKS):
-        ax.bar([i + (j - (len(MATCHED_TASKS) - 1) / 2) * width for i in range(len(bars))],
-               [v[j] or 0.0 for _, v in bars], width, label=t)
-    ax.set_xticks(range(len(bars)), [label.replace(", ", "\n") for label, _ in bars], fontsize=7)
-    ax.set_ylim(0, 1.05)
-    ax.set_ylabel("success (20 episodes)")
-    ax.set_title("encoder and prediction type at one budget per task", fontsize=9)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    save(fig, "matched.png")
-    plt.close(fig)
+    grouped_bars([label.replace(", ", "\n") for label, _ in bars],
+                 {t: [v[j] or 0.0 for _, v in bars] for j, t in enumerate(MATCHED_TASKS)},
+                 "encoder and prediction type at one budget per task", "matched.png")
 
 
 def generalisation_table() -> None:
@@ -191,15 +185,16 @@ def parts_table(prefix: str = "") -> None:
     if not rows:
         print("Not recorded in these documents (evaluations before collision parts were recorded).")
         return
-    print("| task | obstacle | mode | steps in contact | arm | gripper | grasped object |\n|---|---|---|---|---|---|---|")
+    parts_of = list(rows[0][2]["per_episode"][0][0]["collision_parts"])  # sim.COLLISION_PARTS, as recorded
+    print("| task | obstacle | mode | steps in contact | " + " | ".join(parts_of) + " |\n|---|---|---|---|"
+          + "---|" * len(parts_of))
     for task, o, doc in rows:
         for m in MODES:
             eps = [r for ep in doc["per_episode"] for r in ep if r["mode"] == m]
             if not eps:
                 continue
-            parts = {k: sum(r["collision_parts"].get(k, 0) for r in eps) for k in ("arm", "gripper", "grasped")}
-            print(f"| {task} | {o} | {m} | {sum(r['collision_steps'] for r in eps)} | {parts['arm']} | "
-                  f"{parts['gripper']} | {parts['grasped']} |")
+            parts = [sum(r["collision_parts"].get(k, 0) for r in eps) for k in parts_of]
+            print(f"| {task} | {o} | {m} | {sum(r['collision_steps'] for r in eps)} | " + " | ".join(map(str, parts)) + " |")
 
 
 def rho_sweep() -> None:

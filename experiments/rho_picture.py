@@ -37,7 +37,7 @@ def main() -> None:
     from policy import load_model
     from sim import Env, ObstacleRequest
     from studio.evaluation import default_checkpoint
-    from studio.rollout import ClosedLoop
+    from studio.rollout import ClosedLoop, env_options
 
     torch.set_num_threads(1)
     ckpt = args.checkpoint or str(default_checkpoint(args.task))
@@ -45,7 +45,7 @@ def main() -> None:
     rhos = [float(r) for r in args.rhos.split(",")]
     extra = {"q_star": args.q_star} if args.q_star is not None else {}
     params = [model.config.guidance.replace(mode="clean" if r > 0 else "none", rho=r, **extra) for r in rhos]
-    envs = [Env(args.task, n_points=model.config.n_points) for _ in rhos]
+    envs = [Env(args.task, **env_options(model.config)) for _ in rhos]
     loop = ClosedLoop(model, envs, guidance=params, record_history=False)
     loop.reset(args.seed, obstacles=[ObstacleRequest.parse(args.obstacle)], noise_seed=args.seed)
     env = envs[0]

@@ -8,10 +8,10 @@ from sim.camera import VIEWS, Camera, Intrinsics, make_camera
 from sim.env import Env, ObstacleRequest, Perturbation, WaypointFollower
 from sim.rollout import EpisodeResult, expert_policy, idle_policy, random_policy, run_episode
 from sim.tasks import make_task, task_class, task_names
-from sim.types import ACTION_DIM, STATE_DIM, Observation, RobotState, StepInfo
+from sim.types import ACTION_DIM, COLLISION_PARTS, STATE_DIM, Observation, RobotState, StepInfo
 
 __all__ = [
-    "ACTION_DIM", "STATE_DIM", "VIEWS", "Camera", "Env", "EpisodeResult", "Intrinsics",
+    "ACTION_DIM", "COLLISION_PARTS", "STATE_DIM", "VIEWS", "Camera", "Env", "EpisodeResult", "Intrinsics",
     "Observation", "ObstacleRequest", "Perturbation", "RobotState", "StepInfo",
     "WaypointFollower", "expert_policy", "idle_policy", "make_camera", "random_policy", "make_task", "run_episode", "task_class", "task_names",
 ]

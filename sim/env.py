@@ -31,12 +31,8 @@ from sim.perception import farthest_point_sample, scene_points, segment_points
 from sim.robot import HAND_LINK, WORKSPACE_HIGH, WORKSPACE_LOW, Panda
 from sim.rotations import quat_to_matrix, rot6d_to_quat
 from sim.tasks.base import Task, Waypoint
-from sim.types import ACTION_DIM, Observation, StepInfo
+from sim.types import ACTION_DIM, COLLISION_PARTS, Observation, StepInfo
 from sim.vocabulary import CATEGORIES, COLORS
-
-# What can touch an obstacle: the arm's links (base to flange), the hand and fingers, or the
-# grasped object (a collision is any of them; StepInfo.colliding_parts says which).
-COLLISION_PARTS = ("arm", "gripper", "grasped")
 
 PHYSICS_HZ = 240
 IK_DIVERGED = 0.05  # metres of IK residual that count as an unreachable target

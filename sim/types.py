@@ -20,6 +20,11 @@ GRIPPER_OPEN = 0.0
 GRIPPER_CLOSED = 1.0
 
 
+# What can touch an obstacle: the arm's links (base to the flange), the hand and fingers, or the
+# grasped object. A collision is a contact of any of them.
+COLLISION_PARTS = ("arm", "gripper", "grasped")
+
+
 @dataclass
 class RobotState:
     ee_position: np.ndarray  # (3,) grasp point between the fingertips, world frame
@@ -78,4 +83,4 @@ class StepInfo:
     target_error: float  # metres between the commanded and the reached grasp point
     done: bool
     reason: str | None = None  # why the episode ended early ("object left the table", ...)
-    colliding_parts: list[str] = field(default_factory=list)  # of "arm", "gripper", "grasped" (sim.env.COLLISION_PARTS)
+    colliding_parts: list[str] = field(default_factory=list)  # which of COLLISION_PARTS touched one

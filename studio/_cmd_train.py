@@ -52,15 +52,15 @@ def resample_clouds(episodes: list[dict[str, Any]], key: str, n: int) -> list[di
     samples its observations, so a policy trained on them sees the same kind of cloud at run time).
 
     Raises:
-        CliError: ``n`` is not between 1 and the stored cloud's size.
+        CliError: ``n`` exceeds the stored cloud's size.
     """
     import numpy as np
 
     from sim.perception import farthest_point_sample
 
     stored = episodes[0][key].shape[1]
-    if not 1 <= n <= stored:
-        raise CliError(f"--points must be between 1 and the stored {key}'s {stored} points, got {n}")
+    if n > stored:
+        raise CliError(f"--points cannot exceed the stored {key}'s {stored} points, got {n}")
     if n == stored:
         return episodes
     return [{**ep, key: np.stack([farthest_point_sample(np.asarray(c), n)[0] for c in ep[key]])} for ep in episodes]
@@ -75,6 +75,8 @@ def _train(args: argparse.Namespace) -> int:
         raise CliError(f"--threads must be at least 1, got {args.threads}")
     if args.points is not None and args.obs == "rgb":
         raise CliError("--points resamples a point cloud; --obs rgb trains on images")
+    if args.points is not None and args.points < 1:
+        raise CliError(f"--points must be a positive number of points, got {args.points}")
     episodes, indices, info = read_episodes(args.demos, args.task, args.obs)
     if args.points is not None:
         episodes = resample_clouds(episodes, VISUAL_KEYS[args.obs], args.points)
@@ -92,7 +94,8 @@ def _train(args: argparse.Namespace) -> int:
     run_dir = Path(args.out)
     run_dir.mkdir(parents=True, exist_ok=True)
     provenance = {"store": info["path"], "task": args.task, "episodes": indices,
-                  "steps": int(sum(len(e["action"]) for e in episodes)), "obs": args.obs}
+                  "steps": int(sum(len(e["action"]) for e in episodes)), "obs": args.obs,
+                  "points": args.points}
     (run_dir / "demos.json").write_text(json.dumps(provenance, indent=2))
     try:
         checkpoint = policy.train(

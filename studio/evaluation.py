@@ -56,18 +56,15 @@ def _episode_chunk(spec: EvalSpec, seeds: Sequence[int]) -> list[list[dict[str, 
 
     from policy import load_model
     from sim import Env, ObstacleRequest
-    from studio.rollout import ClosedLoop
+    from studio.rollout import ClosedLoop, env_options
 
     torch.set_num_threads(1)
     model = load_model(spec.checkpoint)
     params = member_guidance(model.config.guidance, model.calibrated_rho, spec.modes, spec.guidance)
-    needs_scene = model.config.obs_type == "scene"
     envs = []
     try:
         for _ in spec.modes:
-            # the cloud size the model was trained on (the object cloud's, or the DP3 scene cloud's)
-            size = {"n_scene_points": model.config.n_points} if needs_scene else {}
-            envs.append(Env(spec.task, camera=spec.camera, n_points=model.config.n_points, scene_cloud=needs_scene, **size))
+            envs.append(Env(spec.task, camera=spec.camera, **env_options(model.config)))
         loop = ClosedLoop(model, envs, guidance=params, record_history=False)
         obstacles = [ObstacleRequest.parse(spec.obstacle, spec.at, scale=spec.obstacle_scale)] if spec.obstacle else []
         limit = spec.max_steps or envs[0].max_steps

@@ -34,8 +34,31 @@ from policy import STATE, DiffusionPolicyModel, GuidanceParams, SampleResult, cl
 from policy.diffusion import OBS_KEY
 
 
+def env_options(config: Any) -> dict[str, Any]:
+    """``sim.Env`` keyword arguments that give a model (its ``PolicyConfig``) the observation it
+    was trained on: the object cloud's size, the DP3 scene cloud, or the image size."""
+    if config.obs_type == "scene":
+        return {"scene_cloud": True, "n_scene_points": config.n_points}
+    if config.obs_type == "rgb":
+        return {"render": True, "image_size": tuple(config.image_size)}
+    return {"n_points": config.n_points}
+
+
+def check_env(config: Any, env: Any) -> None:
+    """Raise ValueError, saying how to build it, when ``env`` does not observe what the model needs."""
+    want = env_options(config)
+    have = {"n_points": env.n_points, "scene_cloud": env.scene_cloud_enabled, "n_scene_points": env.n_scene_points,
+            "render": env.render_enabled, "image_size": tuple(env.image_size)}
+    differ = {k: v for k, v in want.items() if have[k] != v}
+    if differ:
+        raise ValueError(f"this {config.obs_type!r} policy needs an env built with "
+                         + ", ".join(f"{k}={v!r}" for k, v in differ.items())
+                         + " (got " + ", ".join(f"{k}={have[k]!r}" for k in differ) + "); "
+                         "studio.rollout.env_options(config) gives the keyword arguments")
+
+
 def collisions_text(collisions: int, parts: dict[str, int]) -> str:
-    """``"12 (grasped 9, arm 3)"``: steps in contact and, when any, which parts touched an obstacle."""
+    """``"12 (arm 3, grasped 9)"``: steps in contact and, when any, which parts touched an obstacle."""
     touched = ", ".join(f"{k} {v}" for k, v in parts.items() if v)
     return f"{collisions} ({touched})" if touched else str(collisions)
 
@@ -126,6 +149,8 @@ class ClosedLoop:
         tasks = {env.task.name for env in envs}
         if len(tasks) != 1:
             raise ValueError(f"all sides must run the same task, got {sorted(tasks)}")
+        for env in envs:
+            check_env(model.config, env)
         self.model = model.eval()
         self.config = model.config
         self._visual_key = OBS_KEY[self.config.obs_type]
@@ -185,17 +210,9 @@ class ClosedLoop:
         if kind == "points":
             visual = np.asarray(obs.points, np.float32)
         elif kind == "scene":
-            if obs.scene_points is None:
-                raise ValueError("a scene-cloud policy needs its envs built with scene_cloud=True")
             visual = np.asarray(obs.scene_points, np.float32)
         else:
-            if obs.rgb is None:
-                raise ValueError("an image policy needs rendering envs (render=True)")
             visual = np.asarray(obs.rgb, np.uint8)
-        if kind != "rgb" and len(visual) != self.config.n_points:
-            raise ValueError(f"the policy was trained on {self.config.n_points}-point clouds but the env gives "
-                             f"{len(visual)} points: build it with n_points (or n_scene_points for a scene policy) "
-                             f"= {self.config.n_points}")
         return {self._visual_key: visual, STATE: np.asarray(obs.state, np.float32)}
 
     # ----- the loop -----

@@ -178,7 +178,8 @@ def test_scene_baseline_trains_on_resampled_clouds_and_evaluates_at_their_size(s
     out = json.loads(run_cli("eval", "success", "--task", TASK, "--checkpoint", doc["checkpoint"], "--episodes", 1,
                              "--json").stdout)  # the closed loop refuses a cloud of another size
     assert out["episodes"] == 1 and out["per_episode"][0]["steps"] > 0
-    for bad, why in ((0, "between 1 and the stored scene_point_cloud's"), (99999, "between 1 and the stored")):
+    assert json.loads((run / "demos.json").read_text())["points"] == 128
+    for bad, why in ((0, "must be a positive number"), (99999, "cannot exceed the stored scene_point_cloud's")):
         err = json.loads(run_cli("train", "--task", TASK, "--demos", store_path, "--out", run, "--obs", "scene",
                                  "--points", bad, "--json", expect=2).stdout)
         assert why in err["error"]

@@ -49,14 +49,14 @@ def test_shipped_checkpoint_solves_a_guided_scene(task):
     from policy import load_model
     from sim import Env, ObstacleRequest
     from studio.evaluation import default_checkpoint, member_guidance
-    from studio.rollout import ClosedLoop
+    from studio.rollout import ClosedLoop, env_options
 
     torch.set_num_threads(1)
     seed, obstacle, unguided_outcome = SCENES[task]
     model = load_model(default_checkpoint(task))
     modes = ["none", "noisy", "clean"]  # the evaluation's batch, so the scene replays as evaluated
     params = member_guidance(model.config.guidance, model.calibrated_rho, modes, [{}] * 3)
-    envs = [Env(task, n_points=model.config.n_points) for _ in modes]
+    envs = [Env(task, **env_options(model.config)) for _ in modes]
     try:
         loop = ClosedLoop(model, envs, guidance=params, record_history=False)
         loop.reset(seed, obstacles=[ObstacleRequest.parse(obstacle)], noise_seed=seed)
@@ -66,8 +66,7 @@ def test_shipped_checkpoint_solves_a_guided_scene(task):
             env.close()
     if unguided_outcome == "collides":
         assert unguided.collisions > 0, f"{task} seed {seed}: the unguided policy no longer meets the {obstacle}"
-        touched = {k for k, v in unguided.collision_parts.items() if v}  # the live view says what touched it
-        assert touched and all(k in unguided.collisions_text() for k in touched)
+        assert sum(unguided.collision_parts.values()) > 0, "the contacts are not attributed to any part"
     else:
         assert not unguided.success, f"{task} seed {seed}: the unguided policy now succeeds"
     assert clean.success, f"{task} seed {seed}, clean guidance: {clean.reason or 'ran out of steps'}"

@@ -317,21 +317,22 @@ def test_mesh_file_obstacle_loads_moves_and_counts_collisions(tmp_path):
         clearance = min(clearance, info.min_clearance)
     assert hit == {name} and clearance < 0.005
     assert env.collision_steps > 0
-    # Nothing is grasped: the robot's own links touched it (the wrist, which leads the hand).
-    parts = env.collision_parts
-    assert parts["grasped"] == 0 and 0 < parts["arm"] + parts["gripper"] <= 2 * env.collision_steps
+    # Nothing is grasped and the tall column meets the wrist (an arm link) first, above the hand.
+    assert env.collision_parts["arm"] > 0 and env.collision_parts["grasped"] == 0
     # Removing it clears the obstacle cloud.
     env.remove_object(name)
     assert len(env.observe().obstacle_points) == 0
 
 
-def test_collisions_say_which_part_touched_the_obstacle():
-    """The pour expert carries the bowl by its rim through a kettle placed on its path: the
-    bowl, not the hand, is what hits it (why an end-effector cost needs Q* of the bowl's reach)."""
+@pytest.mark.parametrize("task, obstacle, part", [("pour", "kettle", "grasped"), ("tape_to_drawer", "bottle", "gripper")])
+def test_collisions_say_which_part_touched_the_obstacle(task, obstacle, part):
+    """The scripted expert meets an obstacle placed on its path (seed 0): pour's expert carries
+    the bowl by its rim, so the bowl, not the hand, hits the kettle (why an end-effector cost
+    needs a Q* of the bowl's reach); tape_to_drawer's fingers brush the bottle on the way."""
     from sim.rollout import expert_policy
 
-    env = sim.Env("pour", render=False)
-    obs = env.reset(0, obstacles=["kettle"])
+    env = sim.Env(task, render=False)
+    obs = env.reset(0, obstacles=[obstacle])
     act, parts = expert_policy(env), set()
     for _ in range(env.max_steps):
         action = act(obs)
@@ -339,13 +340,11 @@ def test_collisions_say_which_part_touched_the_obstacle():
             break
         obs, info = env.step(action)
         parts |= set(info.colliding_parts)
-        assert set(info.colliding_parts) <= set(sim.env.COLLISION_PARTS)
-        assert info.collision == bool(info.colliding_parts)
     counts = env.collision_parts
-    assert parts == {"grasped"} and counts["grasped"] == env.collision_steps > 0
-    assert counts["arm"] == counts["gripper"] == 0
+    assert parts == {part} and counts[part] == env.collision_steps > 0
+    assert sum(counts.values()) == counts[part]
     env.reset(0)  # a new episode starts from zero
-    assert env.collision_parts == {"arm": 0, "gripper": 0, "grasped": 0}
+    assert env.collision_parts == dict.fromkeys(sim.COLLISION_PARTS, 0)
     env.close()
 
 

@@ -72,3 +72,21 @@ def test_sides_must_agree() -> None:
     model = untrained_model(TINY, np.zeros(10, np.float32))
     with pytest.raises(ValueError, match="one guidance per env"):
         ClosedLoop(model, envs, guidance=[GuidanceParams(), GuidanceParams()])
+
+
+def test_the_loop_refuses_an_env_that_does_not_observe_what_the_model_needs() -> None:
+    """A policy trained on 128-point clouds, or on the DP3 scene cloud, says how to build its env."""
+    from dataclasses import replace
+
+    from studio.rollout import env_options
+
+    env = sim.Env("pour", render=False)  # 256-point object clouds, no scene cloud
+    for config, why in ((replace(TINY, n_points=128), "n_points=128"),
+                        (replace(TINY, obs_type="scene", encoder="dp3_mlp", n_points=1024), "scene_cloud=True")):
+        model = untrained_model(config, np.zeros(10, np.float32))
+        with pytest.raises(ValueError, match=why):
+            ClosedLoop(model, [env], guidance=[GuidanceParams()])
+        fitting = sim.Env("pour", render=False, **env_options(config))
+        ClosedLoop(model, [fitting], guidance=[GuidanceParams()])  # the env it asks for is accepted
+        fitting.close()
+    env.close()
