@@ -471,7 +471,11 @@ class Panels:
             return
         checkpoint = job["out"] / "checkpoint"
         self.studio.runner.pause()
-        self.studio.state.load_checkpoint(checkpoint)
+        try:
+            self.studio.state.load_checkpoint(checkpoint)
+        except ValueError as exc:  # a checkpoint the studio's envs cannot feed: keep the running policy
+            job["status"] = f"trained `{checkpoint}` but could not load it: {exc}"
+            return
         job["status"] = f"trained and loaded `{checkpoint}`"
 
 
