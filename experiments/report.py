@@ -200,7 +200,9 @@ def parts_table(prefix: str = "") -> None:
 def rho_sweep() -> None:
     fig, ax = plt.subplots(figsize=(5, 3.2))
     found = False
-    for name in ("pour_calibrate", "pour_calibrate_q020", "brush_calibrate", "tape_to_drawer_calibrate"):
+    curves: dict[str, dict[float, float]] = {}  # one line per task, mode and Q*, over every grid run
+    for name in ("pour_calibrate", "pour_calibrate_q020", "brush_calibrate", "brush_calibrate_wide",
+                 "tape_to_drawer_calibrate", "tape_to_drawer_calibrate_wide"):
         doc = load(name)
         if not doc:
             continue
@@ -222,8 +224,11 @@ def rho_sweep() -> None:
             print(f"| {r:g} | " + " | ".join(cells) + " |")
         for m in doc["rho"]:
             if "rates" in doc:
-                ax.plot(doc["grid"], [doc["rates"][f"{m}@{r:g}"]["collision_free"] for r in doc["grid"]], marker="o",
-                        label=f"{task} {m}, Q*={q:g}")
+                curves.setdefault(f"{task} {m}, Q*={q:g}", {}).update(
+                    {r: doc["rates"][f"{m}@{r:g}"]["collision_free"] for r in doc["grid"]})
+    for label, points in curves.items():
+        grid = sorted(points)
+        ax.plot(grid, [points[r] for r in grid], marker="o", label=label)
     if found:
         ax.set_xscale("log")
         ax.set_xlabel("rho (m)")

@@ -97,6 +97,14 @@ def pour_q020() -> list[tuple[str, str]]:
     return cmds
 
 
+def rho_wide() -> list[tuple[str, str]]:
+    """The rho grid past 0.3 m for brush and tape_to_drawer, whose clean mode peaked at the first
+    grid's edge: the same calibration seeds and obstacles, 0.3 repeated as the anchor (not written
+    into the checkpoint)."""
+    return [(f"{t}_calibrate_wide", f"eval calibrate --task {t} --checkpoint {ckpt(t)} --obstacles bottle,kettle "
+                                    f"--episodes 4 --rhos 0.3,0.5,1 --json") for t in ("brush", "tape_to_drawer")]
+
+
 def last_step() -> list[tuple[str, str]]:
     """The last-step ablation where guidance measurably acts at the calibrated rho (brush and
     tape_to_drawer, Q* = 0.10 m): the same commands as the task groups', with --no-last-step."""
@@ -144,6 +152,7 @@ GROUPS = {
     "bottle_upright": lambda: task_group("bottle_upright", ()),
     "train_shipped": lambda: [shipped_train(t) for t in ("brush", "tape_to_drawer", "bottle_upright")],
     "last_step": last_step,
+    "rho_wide": rho_wide,
     "matched_pour": lambda: matched("pour"),
     "matched_brush": lambda: matched("brush"),
     "scene_baseline": scene_baseline,
