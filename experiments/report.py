@@ -53,10 +53,11 @@ def grouped_bars(groups: list[str], series: dict[str, list[float]], title: str, 
     for j, (label, values) in enumerate(series.items()):
         ax.bar([i + (j - (len(series) - 1) / 2) * width for i in range(len(groups))], values, width, label=label)
     ax.set_xticks(range(len(groups)), groups, fontsize=7)
-    ax.set_ylim(0, 1.05)
+    ax.set_ylim(0, 1.2)  # room above the bars for the legend
+    ax.set_yticks([0, 0.2, 0.4, 0.6, 0.8, 1.0])
     ax.set_ylabel("success (20 episodes)")
     ax.set_title(title, fontsize=9)
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="upper center", ncol=len(series))
     fig.tight_layout()
     save(fig, plot)
     plt.close(fig)
