@@ -25,6 +25,8 @@ LOGS = ROOT / "runs" / "experiments"
 CLI = str(ROOT / ".venv" / "bin" / "lan-o3dp")
 
 OBSTACLES = ("bottle", "box", "kettle", "phone", "laptop")  # the paper's five
+# Each task's obstacle set: pour meets all five, brush and tape_to_drawer the bottle and the kettle.
+TASK_OBSTACLES = {"pour": OBSTACLES, "brush": ("bottle", "kettle"), "tape_to_drawer": ("bottle", "kettle")}
 EVAL_EPISODES = 20  # success: seeds 0..19 (evaluation); calibration uses 500+, demonstrations 1000+
 GEN_EPISODES = 10  # per generalisation condition (seeds 0..9)
 AVOID_EPISODES = 10  # per obstacle setting, seeds 0..9 (the paper ran 5 trials a setting)
@@ -101,7 +103,7 @@ def rho_wide() -> list[tuple[str, str]]:
     """The rho grid past 0.3 m for brush and tape_to_drawer, whose clean mode peaked at the first
     grid's edge: the same calibration seeds and obstacles, 0.3 repeated as the anchor (not written
     into the checkpoint)."""
-    return [(f"{t}_calibrate_wide", f"eval calibrate --task {t} --checkpoint {ckpt(t)} --obstacles bottle,kettle "
+    return [(f"{t}_calibrate_wide", f"eval calibrate --task {t} --checkpoint {ckpt(t)} --obstacles {','.join(TASK_OBSTACLES[t])} "
                                     f"--episodes 4 --rhos 0.3,0.5,1 --json") for t in ("brush", "tape_to_drawer")]
 
 
@@ -110,7 +112,7 @@ def last_step() -> list[tuple[str, str]]:
     tape_to_drawer, Q* = 0.10 m): the same commands as the task groups', with --no-last-step."""
     return [(f"{t}_avoid_{o}_no_last_step", f"eval avoidance --task {t} --checkpoint {ckpt(t)} --obstacle {o} "
                                             f"--episodes {AVOID_EPISODES} --modes none,noisy,clean --no-last-step --json")
-            for t in ("brush", "tape_to_drawer") for o in ("bottle", "kettle")]
+            for t in ("brush", "tape_to_drawer") for o in TASK_OBSTACLES[t]]
 
 
 # Matched-budget variants of a task's shipped run (its epochs, MLP+residual, sample), one setting
@@ -143,12 +145,12 @@ def scene_baseline() -> list[tuple[str, str]]:
 
 
 GROUPS = {
-    "pour": lambda: task_group("pour", OBSTACLES),
+    "pour": lambda: task_group("pour", TASK_OBSTACLES["pour"]),
     "pour_generalisation": pour_generalisation,
     "pour_generalisation_scene": lambda: pour_generalisation("pour_scene"),
     "pour_q020": pour_q020,
-    "brush": lambda: task_group("brush", ("bottle", "kettle")),
-    "tape_to_drawer": lambda: task_group("tape_to_drawer", ("bottle", "kettle")),
+    "brush": lambda: task_group("brush", TASK_OBSTACLES["brush"]),
+    "tape_to_drawer": lambda: task_group("tape_to_drawer", TASK_OBSTACLES["tape_to_drawer"]),
     "bottle_upright": lambda: task_group("bottle_upright", ()),
     "train_shipped": lambda: [shipped_train(t) for t in ("brush", "tape_to_drawer", "bottle_upright")],
     "last_step": last_step,

@@ -488,4 +488,3 @@ def embed_html(recording: bytes) -> str:
     script = f'<script>window.__VISER_EMBED_DATA__="{data}";window.__VISER_EMBED_CONFIG__={{darkMode:false}};</script>'
     head = client.index("</head>")
     return client[:head] + script + client[head:]
-

@@ -37,11 +37,12 @@ from policy.diffusion import OBS_KEY
 def env_options(config: Any) -> dict[str, Any]:
     """``sim.Env`` keyword arguments that give a model (its ``PolicyConfig``) the observation it
     was trained on: the object cloud's size, the DP3 scene cloud, or the image size."""
+    # every observation comes from the rendered camera (a non-rendering env observes empty clouds)
     if config.obs_type == "scene":
-        return {"scene_cloud": True, "n_scene_points": config.n_points}
+        return {"render": True, "scene_cloud": True, "n_scene_points": config.n_points}
     if config.obs_type == "rgb":
         return {"render": True, "image_size": tuple(config.image_size)}
-    return {"n_points": config.n_points}
+    return {"render": True, "n_points": config.n_points}
 
 
 def check_env(config: Any, env: Any) -> None:

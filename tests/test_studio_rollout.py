@@ -86,7 +86,7 @@ def test_the_loop_refuses_an_env_that_does_not_observe_what_the_model_needs() ->
         model = untrained_model(config, np.zeros(10, np.float32))
         with pytest.raises(ValueError, match=why):
             ClosedLoop(model, [env], guidance=[GuidanceParams()])
-        fitting = sim.Env("pour", render=False, **env_options(config))
+        fitting = sim.Env("pour", **env_options(config))
         ClosedLoop(model, [fitting], guidance=[GuidanceParams()])  # the env it asks for is accepted
         fitting.close()
     env.close()
