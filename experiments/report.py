@@ -203,14 +203,16 @@ def rho_sweep() -> None:
     found = False
     curves: dict[str, dict[float, float]] = {}  # one line per task, mode and Q*, over every grid run
     for name in ("pour_calibrate", "pour_calibrate_q020", "brush_calibrate", "brush_calibrate_wide",
-                 "tape_to_drawer_calibrate", "tape_to_drawer_calibrate_wide"):
+                 "tape_to_drawer_calibrate", "tape_to_drawer_calibrate_wide",
+                 "pour_carried_calibrate", "brush_carried_calibrate", "tape_to_drawer_carried_calibrate"):
         doc = load(name)
         if not doc:
             continue
         found = True
         q = doc["guidance"].get("q_star", 0.1)
+        cost = doc["guidance"].get("cost", "ee")
         task = doc["task"]
-        print(f"\n`{name}`: {task}, Q* = {q:g} m, calibration seeds {doc['seeds'][0]}..{doc['seeds'][-1]}, "
+        print(f"\n`{name}`: {task}, Q* = {q:g} m, cost {cost}, calibration seeds {doc['seeds'][0]}..{doc['seeds'][-1]}, "
               f"obstacles {', '.join(doc['obstacles'])}; best rho {doc['rho']}. Cells: success and collision-free"
               + (" (success / collision-free)" if "rates" in doc else "") + "\n")
         print("| rho (m) | " + " | ".join(m for m in doc["rho"]) + " |\n|---|" + "---|" * len(doc["rho"]))
@@ -225,7 +227,7 @@ def rho_sweep() -> None:
             print(f"| {r:g} | " + " | ".join(cells) + " |")
         for m in doc["rho"]:
             if "rates" in doc:
-                curves.setdefault(f"{task} {m}, Q*={q:g}", {}).update(
+                curves.setdefault(f"{task} {m}, Q*={q:g}" + (", carried" if cost == "carried" else ""), {}).update(
                     {r: doc["rates"][f"{m}@{r:g}"]["collision_free"] for r in doc["grid"]})
     for label, points in curves.items():
         grid = sorted(points)
@@ -240,6 +242,24 @@ def rho_sweep() -> None:
         fig.tight_layout()
         save(fig, "rho_sweep.png")
     plt.close(fig)
+
+
+def room_table() -> None:
+    """experiments/task_room.py: the clearance the scripted demonstration itself keeps."""
+    doc = load("task_room")
+    if not doc:
+        print("Not run (`python experiments/task_room.py --out docs/results/task_room.json`).")
+        return
+    qs = [f"{q:g}" for q in doc["q_stars"]]
+    print(f"| task | obstacle | scenes | expert's path through the obstacle | clearance at the task's end, median (m) | "
+          + " | ".join(f"end clearance < {q} m" for q in qs) + " |\n|---|---|---|---|---|" + "---|" * len(qs))
+    for r in doc["rows"]:
+        n = len(r["scenes"])
+        print(f"| {r['task']} | {r['obstacle']} | {n} | {r['path_blocked']}/{n} | {r['median_final_clearance']:.3f} | "
+              + " | ".join(f"{r['final_below'][q]}/{n}" for q in qs) + " |")
+    total = sum(len(r["scenes"]) for r in doc["rows"])
+    print(f"| all | | {total} | {sum(r['path_blocked'] for r in doc['rows'])}/{total} | | "
+          + " | ".join(f"{sum(r['final_below'][q] for r in doc['rows'])}/{total}" for q in qs) + " |")
 
 
 def probe_table() -> None:
@@ -299,6 +319,11 @@ SECTIONS = {
     "avoidance_q020": lambda: avoidance_table(avoidance_rows("q020_", "", ("pour",)), "avoidance_q020.png",
                                               "pour, Q* = 0.20 m, rho from pour_calibrate_q020; 10 episodes per setting"),
     "parts": parts_table,
+    "room": room_table,
+    "avoidance_carried": lambda: avoidance_table(avoidance_rows("carried_"), "avoidance_carried.png",
+                                                 "carried-object cost, Q* = 0.10 m, rho from each task's carried "
+                                                 "calibration; 10 episodes per setting"),
+    "parts_carried": lambda: parts_table("carried_"),
     "last_step": last_step_pairs,
     "probe": probe_table,
     "rho_sweep": rho_sweep,

@@ -99,6 +99,26 @@ def pour_q020() -> list[tuple[str, str]]:
     return cmds
 
 
+CARRIED = "--q-star 0.1 --cost carried"  # the held object's points in the cost, 10 cm clearance
+CARRIED_GRID = "0.03,0.1,0.3,0.5"
+
+
+def carried(task: str) -> list[tuple[str, str]]:
+    """The carried-object cost on one task: its own rho calibration on the calibration seeds (not
+    written into the checkpoint), then the task's obstacles at the rho it found."""
+    c, obstacles = ckpt(task), TASK_OBSTACLES[task]
+    cmds = [(f"{task}_carried_calibrate", f"eval calibrate --task {task} --checkpoint {c} --obstacles {','.join(obstacles)} "
+                                          f"--episodes 4 --rhos {CARRIED_GRID} {CARRIED} --json")]
+    calib = OUT / f"{task}_carried_calibrate.json"
+    if calib.exists():  # the avoidance commands use the rho it found (so --list shows them only after it ran)
+        rho = json.loads(calib.read_text())["rho"]
+        flags = f"{CARRIED} --rho noisy={rho['noisy']:g},clean={rho['clean']:g}"
+        cmds += [(f"{task}_carried_avoid_{o}", f"eval avoidance --task {task} --checkpoint {c} --obstacle {o} "
+                                               f"--episodes {AVOID_EPISODES} --modes none,noisy,clean {flags} --json")
+                 for o in obstacles]
+    return cmds
+
+
 def rho_wide() -> list[tuple[str, str]]:
     """The rho grid past 0.3 m for brush and tape_to_drawer, whose clean mode peaked at the first
     grid's edge: the same calibration seeds and obstacles, 0.3 repeated as the anchor (not written
@@ -158,6 +178,7 @@ GROUPS = {
     "matched_pour": lambda: matched("pour"),
     "matched_brush": lambda: matched("brush"),
     "scene_baseline": scene_baseline,
+    "carried": lambda: [c for t in ("pour", "brush", "tape_to_drawer") for c in carried(t)],
 }
 
 

@@ -17,6 +17,9 @@ from typing import Any, Mapping
 GUIDANCE_MODES = ("none", "noisy", "clean")
 GRAD_KINDS = ("exact", "cheap")
 SCHEDULERS = ("ddpm", "ddim")
+# What the cost measures against C_ob: "ee", the end-effector's waypoints (the paper); "carried",
+# also the points of the object the gripper holds, carried along each waypoint's pose.
+COST_KINDS = ("ee", "carried")
 OBS_TYPES = ("points", "scene", "rgb")
 ENCODERS = ("mlp_residual", "dp3_mlp", "pointnet", "resnet18")
 POINT_ENCODERS = ("mlp_residual", "dp3_mlp", "pointnet")
@@ -76,6 +79,10 @@ class GuidanceParams:
     window: int | None = None
     # Guide the final denoising step too (False = the paper's "w/o last step" ablation).
     last_step: bool = True
+    # "ee": distances from the end-effector's waypoints (the paper's cost); "carried": from the
+    # end effector and the held object's cloud, moved rigidly with each waypoint's pose, so
+    # Q* becomes a clearance from the object's surface instead of a radius around the grasp.
+    cost: str = "ee"
 
     def __post_init__(self) -> None:
         if self.mode not in GUIDANCE_MODES:
@@ -84,6 +91,8 @@ class GuidanceParams:
             raise ValueError(f"guidance grad must be one of {GRAD_KINDS}, got {self.grad=!r}")
         if self.scheduler not in SCHEDULERS:
             raise ValueError(f"guidance scheduler must be one of {SCHEDULERS}, got {self.scheduler=!r}")
+        if self.cost not in COST_KINDS:
+            raise ValueError(f"guidance cost must be one of {COST_KINDS}, got {self.cost=!r}")
         for name in ("rho", "q_star"):
             value = getattr(self, name)
             if _bad_number(value) or value < 0:

@@ -12,7 +12,9 @@ of :meth:`DiffusionPolicyModel.sample`, for each batch member:
    share them exactly;
 4. guide: ``A_{k-1} -= rho * g / s`` with ``g`` the world-frame gradient of the hinge cost
    ``D`` (on ``A_k`` for ``noisy``, on ``A_0|k`` for ``clean``) with respect to ``A_k``
-   expressed in world units, ``s`` the normaliser's half-range (see docs/policy.md).
+   expressed in world units, ``s`` the normaliser's half-range (see docs/policy.md). With the
+   ``carried`` cost, each waypoint's distance is that of its nearest held point, turned by
+   the waypoint's own rotation on the same trajectory.
 
 Shapes: ``points (B, To, N, 3)`` or ``img (B, To, H, W, 3)``, ``state (B, To, Ds)``,
 ``action (B, Ta, Da)``; everything passed in and returned is in world units.
@@ -31,7 +33,7 @@ from torch import nn
 
 from .config import GuidanceParams, PolicyConfig
 from .encoders import build_encoder
-from .guidance import clip_per_waypoint, hinge_cost, hinge_cost_grad
+from .guidance import body_offsets, clip_per_waypoint, hinge_cost, hinge_cost_grad
 from .normalizer import LinearNormalizer
 from .unet import ConditionalUnet1D
 
@@ -216,6 +218,7 @@ class DiffusionPolicyModel(nn.Module):
         return_history: bool = False,
         denoiser: Denoiser | None = None,
         cond: torch.Tensor | None = None,
+        carried: np.ndarray | torch.Tensor | None = None,
     ) -> SampleResult:
         """Draw ``B`` action trajectories, each member with its own guidance.
 
@@ -229,6 +232,9 @@ class DiffusionPolicyModel(nn.Module):
             return_history: also return the :class:`SampleHistory`.
             denoiser: inference backend for steps that need no network gradient (default torch).
             cond: precomputed conditioning from :meth:`encode_obs` (skips the encoder).
+            carried: ``(B, J, 3)`` the held object's points in each member's end-effector frame
+                (:func:`policy.guidance.carried_offsets`; pad with zeros), used by members whose
+                guidance ``cost`` is ``carried``; None = nothing held.
 
         Returns:
             :class:`SampleResult` with ``actions (B, Ta, Da)`` in world units.
@@ -242,6 +248,7 @@ class DiffusionPolicyModel(nn.Module):
         kind, steps = params[0].scheduler, params[0].steps
         scheduler = self.scheduler(kind, steps)
         c_ob_t = self._member_c_ob(c_ob, b, params)
+        held = self._member_carried(carried, b, params)
         gens = self._generators(seed, b)
 
         norm = self.action_normalizer
@@ -285,7 +292,7 @@ class DiffusionPolicyModel(nn.Module):
             if any_guided:
                 g = self._guidance_gradient(
                     a_k, x0, x0_world, a_in if need_graph else None, t, c_ob_t, q_star, xy_only,
-                    guided & is_noisy, guided & is_clean & ~exact, guided & exact,
+                    guided & is_noisy, guided & is_clean & ~exact, guided & exact, held,
                 )
                 g = clip_per_waypoint(g, clip) * (rho * guided.to(g.dtype))[:, None, None]
                 a_prev = a_prev - g / s  # a world displacement of -rho * g per waypoint
@@ -295,7 +302,8 @@ class DiffusionPolicyModel(nn.Module):
                 if c_ob_t is None:
                     hist_cost.append(np.full(b, np.nan))
                 else:
-                    hist_cost.append(hinge_cost(x0_world[..., :3], c_ob_t, q_star, xy_only).numpy())
+                    body = None if held is None else body_offsets(x0_world[..., 3:9], held)
+                    hist_cost.append(hinge_cost(x0_world[..., :3], c_ob_t, q_star, xy_only, body).numpy())
                 hist_guided.append(guided.numpy())
             a_k = a_prev.detach()
 
@@ -326,21 +334,28 @@ class DiffusionPolicyModel(nn.Module):
         noisy: torch.Tensor,
         cheap: torch.Tensor,
         exact: torch.Tensor,
+        held: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """``grad_{A_k} D`` in world units, ``(B, Ta, Da)``, for the members flagged in each mode.
 
         noisy: D on A_k itself (J = I). clean/cheap: D on A_0|k with the network's Jacobian
         skipped (1/sqrt(abar_k) for epsilon, identity for sample). clean/exact: autograd
         through the network; the world-frame gradient is ``s^-1 J^T s dD/da`` (s = half-range).
+        ``held (B, J, 3)``: carried points (end-effector frame), turned by each waypoint's own
+        rotation on the trajectory the cost is measured on.
         """
         norm = self.action_normalizer
         s = norm.half_range
         g = torch.zeros_like(a_k)
         if bool(noisy.any()):
-            g_noisy = hinge_cost_grad(norm.unnormalize(a_k)[..., :3], c_ob, q_star, xy_only)
+            a_world = norm.unnormalize(a_k.detach())
+            body = None if held is None else body_offsets(a_world[..., 3:9], held)
+            g_noisy = hinge_cost_grad(a_world[..., :3], c_ob, q_star, xy_only, body)
+
             g[..., :3] = torch.where(noisy[:, None, None], g_noisy, g[..., :3])
         if bool((cheap | exact).any()):
-            g_clean = hinge_cost_grad(x0_world[..., :3], c_ob, q_star, xy_only)
+            body = None if held is None else body_offsets(x0_world[..., 3:9], held)
+            g_clean = hinge_cost_grad(x0_world[..., :3], c_ob, q_star, xy_only, body)
             if bool(cheap.any()):
                 factor = 1.0
                 if self.config.prediction_type == "epsilon":
@@ -387,6 +402,17 @@ class DiffusionPolicyModel(nn.Module):
         if c.shape != (b, 3) or not torch.isfinite(c).all():
             raise ValueError(f"c_ob must be finite with shape (3,) or ({b}, 3), got {tuple(c.shape)}")
         return c.contiguous()
+
+    @staticmethod
+    def _member_carried(carried: Any, b: int, params: list[GuidanceParams]) -> torch.Tensor | None:
+        """``(B, J, 3)`` held points, zeroed for members whose cost is the end effector's alone."""
+        use = torch.tensor([p.cost == "carried" for p in params])
+        if carried is None or not bool(use.any()):
+            return None
+        c = torch.as_tensor(np.asarray(carried, dtype=np.float32))
+        if c.ndim != 3 or c.shape[0] != b or c.shape[2] != 3 or not torch.isfinite(c).all():
+            raise ValueError(f"carried must be finite points with shape ({b}, J, 3), got {tuple(c.shape)}")
+        return c * use.to(c.dtype)[:, None, None]
 
     @staticmethod
     def _generators(seed: int | Sequence[int] | None, b: int) -> list[torch.Generator]:

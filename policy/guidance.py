@@ -6,6 +6,11 @@
   over waypoint positions in world metres, and its gradient with respect to the
   positions (non-zero only where a waypoint is within ``Q*``; unit length there).
 - :func:`clip_per_waypoint`: per-waypoint gradient-norm clipping.
+- The ``carried`` cost (``GuidanceParams.cost``): the held object's points travel with every
+  waypoint (:func:`carried_offsets` puts them in the end-effector frame once per inference,
+  :func:`body_offsets` turns them by each waypoint's rotation), and each waypoint's distance
+  is that of its nearest point, the end effector included. ``C_ob`` is then the obstacle point
+  nearest to the end effector or the held object.
 
 How the sampler turns this world-frame gradient into a step (so that ρ is in metres) is in
 :mod:`policy.diffusion` and docs/policy.md.
@@ -19,12 +24,16 @@ import torch
 _KDTREE_FROM = 2048  # points; below this brute force is faster than building a tree
 
 
-def closest_obstacle_point(obstacle_points: np.ndarray, ee_position: np.ndarray) -> np.ndarray:
-    """The obstacle point nearest to the end-effector.
+def closest_obstacle_point(
+    obstacle_points: np.ndarray, ee_position: np.ndarray, carried_points: np.ndarray | None = None
+) -> np.ndarray:
+    """The obstacle point nearest to the end-effector (or to the object it carries).
 
     Args:
         obstacle_points: (M, 3) union of the obstacle clouds, world metres.
         ee_position: (3,) current end-effector position.
+        carried_points: optional (J, 3) world points of the held object; the point returned is
+            then the obstacle point nearest to any of them or to the end effector.
 
     Returns:
         (3,) float32 point ``C_ob``.
@@ -37,6 +46,16 @@ def closest_obstacle_point(obstacle_points: np.ndarray, ee_position: np.ndarray)
         raise ValueError(f"ee_position must have 3 values (x, y, z), got shape {np.shape(ee_position)}")
     if not np.isfinite(pts).all():
         raise ValueError("obstacle_points contain NaN or inf")
+    if carried_points is not None and len(carried_points) > 0:
+        held = np.asarray(carried_points, dtype=np.float64).reshape(-1, 3)
+        query = np.concatenate([ee[None], held])  # (K, 3)
+        if pts.shape[0] * query.shape[0] >= _KDTREE_FROM * 16:
+            from scipy.spatial import cKDTree
+
+            dist, index = cKDTree(pts).query(query)
+            return pts[index[int(np.argmin(dist))]].astype(np.float32)
+        d2 = ((pts[:, None, :] - query[None]) ** 2).sum(axis=-1)  # (M, K)
+        return pts[int(np.argmin(d2.min(axis=1)))].astype(np.float32)
     if pts.shape[0] >= _KDTREE_FROM:
         from scipy.spatial import cKDTree
 
@@ -46,24 +65,67 @@ def closest_obstacle_point(obstacle_points: np.ndarray, ee_position: np.ndarray)
     return pts[index].astype(np.float32)
 
 
-def _offsets(positions: torch.Tensor, c_ob: torch.Tensor, xy_only: torch.Tensor) -> torch.Tensor:
-    """``positions (B, Ta, 3)`` minus ``c_ob (B, 3)``, z zeroed where ``xy_only (B,)``."""
-    delta = positions - c_ob[:, None, :]
-    keep_z = (~xy_only).to(delta.dtype)[:, None]  # (B, 1)
-    return torch.cat([delta[..., :2], delta[..., 2:3] * keep_z[..., None]], dim=-1)
+def rot6d_to_matrix(rot6d: torch.Tensor) -> torch.Tensor:
+    """``(..., 6)`` 6-D rotations (the first two matrix columns) -> ``(..., 3, 3)`` by Gram-Schmidt."""
+    a, b = rot6d[..., 0:3], rot6d[..., 3:6]
+    x = a / a.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+    b = b - (x * b).sum(dim=-1, keepdim=True) * x
+    y = b / b.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+    return torch.stack([x, y, torch.cross(x, y, dim=-1)], dim=-1)
 
 
-def hinge_cost(positions: torch.Tensor, c_ob: torch.Tensor, q_star: torch.Tensor, xy_only: torch.Tensor) -> torch.Tensor:
-    """``D`` per member: ``positions (B, Ta, 3)``, ``c_ob (B, 3)``, ``q_star (B,)``, ``xy_only (B,)`` -> ``(B,)``."""
-    dist = _offsets(positions, c_ob, xy_only).norm(dim=-1)  # (B, Ta)
+def carried_offsets(points: np.ndarray, ee_position: np.ndarray, ee_rot6d: np.ndarray) -> np.ndarray:
+    """The held object's world points ``(J, 3)`` in the end-effector frame (what stays fixed
+    while the gripper holds it): ``R_ee^T (q - p_ee)``."""
+    rot = rot6d_to_matrix(torch.as_tensor(np.asarray(ee_rot6d, np.float32))).numpy()
+    return ((np.asarray(points, np.float32) - np.asarray(ee_position, np.float32)) @ rot).astype(np.float32)
+
+
+def body_offsets(rot6d: torch.Tensor, carried: torch.Tensor) -> torch.Tensor:
+    """World offsets ``(B, Ta, J, 3)`` of the held points ``carried (B, J, 3)`` (end-effector
+    frame) at each waypoint's rotation ``rot6d (B, Ta, 6)``: ``R_i o_j``."""
+    rot = rot6d_to_matrix(rot6d)  # (B, Ta, 3, 3)
+    return torch.einsum("btij,bnj->btni", rot, carried)
+
+
+def _offsets(
+    positions: torch.Tensor, c_ob: torch.Tensor, xy_only: torch.Tensor, body: torch.Tensor | None = None
+) -> torch.Tensor:
+    """``positions (B, Ta, 3)`` minus ``c_ob (B, 3)``, z zeroed where ``xy_only (B,)``.
+
+    With ``body (B, Ta, J, 3)`` (held points' world offsets per waypoint), the offset of each
+    waypoint's nearest point to ``C_ob``, the end effector itself included.
+    """
+    keep_z = (~xy_only).to(positions.dtype)
+    if body is None:
+        delta = positions - c_ob[:, None, :]
+        return torch.cat([delta[..., :2], delta[..., 2:3] * keep_z[:, None, None]], dim=-1)
+    body = torch.cat([torch.zeros_like(body[:, :, :1]), body], dim=2)  # (B, Ta, 1 + J, 3)
+    delta = positions[:, :, None, :] + body - c_ob[:, None, None, :]
+    delta = torch.cat([delta[..., :2], delta[..., 2:3] * keep_z[:, None, None, None]], dim=-1)
+    nearest = delta.norm(dim=-1).argmin(dim=-1)  # (B, Ta)
+    return torch.gather(delta, 2, nearest[..., None, None].expand(-1, -1, 1, 3)).squeeze(2)
+
+
+def hinge_cost(
+    positions: torch.Tensor, c_ob: torch.Tensor, q_star: torch.Tensor, xy_only: torch.Tensor,
+    body: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """``D`` per member: ``positions (B, Ta, 3)``, ``c_ob (B, 3)``, ``q_star (B,)``, ``xy_only (B,)``,
+    optional held points ``body (B, Ta, J, 3)`` -> ``(B,)``."""
+    dist = _offsets(positions, c_ob, xy_only, body).norm(dim=-1)  # (B, Ta)
     return torch.relu(q_star[:, None] - dist).sum(dim=-1)
 
 
 def hinge_cost_grad(
-    positions: torch.Tensor, c_ob: torch.Tensor, q_star: torch.Tensor, xy_only: torch.Tensor
+    positions: torch.Tensor, c_ob: torch.Tensor, q_star: torch.Tensor, xy_only: torch.Tensor,
+    body: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """``dD / d positions``, ``(B, Ta, 3)``: ``-(p - C) / ||p - C||`` where ``||p - C|| < Q*``, else 0."""
-    delta = _offsets(positions, c_ob, xy_only)
+    """``dD / d positions``, ``(B, Ta, 3)``: ``-(p - C) / ||p - C||`` where ``||p - C|| < Q*``, else 0.
+
+    With ``body``, ``p`` is the waypoint's nearest point (a rigid translation of the
+    waypoint moves it by as much, so the gradient is the same)."""
+    delta = _offsets(positions, c_ob, xy_only, body)
     dist = delta.norm(dim=-1, keepdim=True)  # (B, Ta, 1)
     inside = (dist < q_star[:, None, None]).to(delta.dtype)
     return -inside * delta / dist.clamp_min(1e-9)

@@ -66,6 +66,20 @@ def resample_clouds(episodes: list[dict[str, Any]], key: str, n: int) -> list[di
     return [{**ep, key: np.stack([farthest_point_sample(np.asarray(c), n)[0] for c in ep[key]])} for ep in episodes]
 
 
+def resize_images(episodes: list[dict[str, Any]], size: int) -> list[dict[str, Any]]:
+    """Each episode's ``img (T, H, W, 3)`` uint8 resized to ``size x size`` with an area filter."""
+    import numpy as np
+    import torch
+    import torch.nn.functional as F
+
+    out = []
+    for ep in episodes:
+        img = torch.as_tensor(np.asarray(ep["img"])).permute(0, 3, 1, 2).float()
+        small = F.interpolate(img, size=(size, size), mode="area").round().clamp(0, 255).to(torch.uint8)
+        out.append({**ep, "img": small.permute(0, 2, 3, 1).numpy()})
+    return out
+
+
 def _train(args: argparse.Namespace) -> int:
     if args.epochs < 1 or args.batch_size < 1:
         raise CliError(f"--epochs and --batch-size must be at least 1, got {args.epochs} and {args.batch_size}")
@@ -77,12 +91,20 @@ def _train(args: argparse.Namespace) -> int:
         raise CliError("--points resamples a point cloud; --obs rgb trains on images")
     if args.points is not None and args.points < 1:
         raise CliError(f"--points must be a positive number of points, got {args.points}")
+    if args.image_size is not None and args.obs != "rgb":
+        raise CliError("--image-size resizes images; it needs --obs rgb")
+    if args.image_size is not None and not 16 <= args.image_size <= 512:
+        raise CliError(f"--image-size must be 16..512 pixels, got {args.image_size}")
     episodes, indices, info = read_episodes(args.demos, args.task, args.obs)
     if args.points is not None:
         episodes = resample_clouds(episodes, VISUAL_KEYS[args.obs], args.points)
+    if args.image_size is not None:
+        episodes = resize_images(episodes, args.image_size)
     import policy  # torch: only once the store is known to be usable
     visual = episodes[0][VISUAL_KEYS[args.obs]]
-    shape: dict[str, Any] = {"image_size": tuple(visual.shape[1:3])} if args.obs == "rgb" else {"n_points": visual.shape[1]}
+    shape: dict[str, Any] = {"n_points": visual.shape[1]}
+    if args.obs == "rgb":  # random crops of 90% a side, as diffusion_policy's 84 -> 76 and 240 -> 216
+        shape = {"image_size": tuple(visual.shape[1:3]), "crop_size": tuple(int(round(0.9 * d)) for d in visual.shape[1:3])}
     encoder = args.encoder or ("resnet18" if args.obs == "rgb" else "mlp_residual")
     try:
         config = policy.PolicyConfig(
@@ -95,7 +117,7 @@ def _train(args: argparse.Namespace) -> int:
     run_dir.mkdir(parents=True, exist_ok=True)
     provenance = {"store": info["path"], "task": args.task, "episodes": indices,
                   "steps": int(sum(len(e["action"]) for e in episodes)), "obs": args.obs,
-                  "points": args.points}
+                  "points": args.points, "image_size": args.image_size}
     (run_dir / "demos.json").write_text(json.dumps(provenance, indent=2))
     try:
         checkpoint = policy.train(
@@ -132,6 +154,9 @@ def register(commands: argparse._SubParsersAction, bench: argparse._SubParsersAc
                    help="points: object-centric cloud; scene: DP3 scene cloud; rgb: images")
     p.add_argument("--points", type=int, default=None,
                    help="farthest-point sample each stored cloud down to this many points (default: as stored)")
+    p.add_argument("--image-size", type=int, default=None,
+                   help="resize the stored images to this many pixels a side (area filter) before training; "
+                        "the policy's env then renders at that size (default: as stored)")
     p.add_argument("--encoder", default=None,
                    help="mlp_residual (default for clouds), dp3_mlp, pointnet, resnet18 (rgb)")
     p.add_argument("--prediction", choices=("epsilon", "sample"), default="sample",

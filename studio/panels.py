@@ -147,6 +147,8 @@ class _ClientPanel:
             c["g_clip"] = gui.add_number("clip (0 = none)", float(g.clip or 0.0), min=0.0, step=0.01)
             c["g_window"] = gui.add_number("window (0 = all)", int(g.window or 0), min=0, step=1)
             c["g_last_step"] = gui.add_checkbox("guide last step", g.last_step)
+            c["g_cost"] = gui.add_dropdown("cost from", ("ee", "carried"), initial_value=g.cost,
+                                           hint="ee: the gripper's waypoints (paper); carried: also the held object's points")
             c["g_compare"] = gui.add_dropdown("right side", ("unguided", "noisy", "clean"), initial_value="unguided",
                                               hint="what the comparison side runs (same rho and Q*)")
         for key in [k for k in c if k.startswith("g_")]:
@@ -159,7 +161,8 @@ class _ClientPanel:
             mode=c["g_mode"].value, rho=float(c["g_rho"].value), q_star=float(c["g_q_star"].value),
             steps=int(c["g_steps"].value), scheduler=c["g_scheduler"].value, grad=c["g_grad"].value,
             xy_only=bool(c["g_xy_only"].value), clip=float(c["g_clip"].value) or None,
-            window=int(c["g_window"].value) or None, last_step=bool(c["g_last_step"].value))
+            window=int(c["g_window"].value) or None, last_step=bool(c["g_last_step"].value),
+            cost=c["g_cost"].value)
 
     def _on_guidance(self, event: Any) -> None:
         state = self.owner.studio.state
@@ -325,7 +328,8 @@ class Panels:
         g = self.studio.state.guidance
         shown = {"g_mode": g.mode, "g_rho": float(g.rho), "g_q_star": float(g.q_star), "g_steps": int(g.steps),
                  "g_scheduler": g.scheduler, "g_grad": g.grad, "g_xy_only": g.xy_only,
-                 "g_clip": float(g.clip or 0.0), "g_window": int(g.window or 0), "g_last_step": g.last_step}
+                 "g_clip": float(g.clip or 0.0), "g_window": int(g.window or 0), "g_last_step": g.last_step,
+                 "g_cost": g.cost}
         with self._lock:
             panels = [p for p in self.clients.values() if p.authorised]
         for panel in panels:

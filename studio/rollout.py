@@ -32,6 +32,14 @@ import torch
 
 from policy import STATE, DiffusionPolicyModel, GuidanceParams, SampleResult, closest_obstacle_point
 from policy.diffusion import OBS_KEY
+from policy.guidance import carried_offsets
+
+# The held object, as perception sees it: the target whose segmented cloud has a point within
+# HOLD_RADIUS of the grasp point while the fingers are closed past HOLD_OPENING (fully open is
+# 8 cm). The carried cost follows at most HELD_POINTS of its points.
+HOLD_RADIUS = 0.03
+HOLD_OPENING = 0.07
+HELD_POINTS = 64
 
 
 def env_options(config: Any) -> dict[str, Any]:
@@ -56,6 +64,28 @@ def check_env(config: Any, env: Any) -> None:
                          + ", ".join(f"{k}={v!r}" for k, v in differ.items())
                          + " (got " + ", ".join(f"{k}={have[k]!r}" for k in differ) + "); "
                          "studio.rollout.env_options(config) gives the keyword arguments")
+
+
+def held_object(obs: Any, targets: Iterable[str]) -> tuple[str | None, np.ndarray]:
+    """The target the gripper holds in ``obs`` (a ``sim.Observation``) and up to HELD_POINTS of
+    its cloud's points, world frame: ``(None, (0, 3))`` when the fingers are open or no target's
+    cloud touches the grasp point."""
+    none = (None, np.zeros((0, 3), np.float32))
+    robot = obs.robot
+    if robot.gripper_opening > HOLD_OPENING:
+        return none
+    best, best_d = None, HOLD_RADIUS
+    for name in targets:
+        count = obs.object_counts.get(name, 0)
+        if count == 0:
+            continue
+        d = float(np.linalg.norm(obs.object_points[name][:count] - robot.ee_position, axis=1).min())
+        if d < best_d:
+            best, best_d = name, d
+    if best is None:
+        return none
+    pts = obs.object_points[best][: obs.object_counts[best]]  # farthest-point order: any prefix spreads
+    return best, np.asarray(pts[:HELD_POINTS], np.float32)
 
 
 def collisions_text(collisions: int, parts: dict[str, int]) -> str:
@@ -97,6 +127,7 @@ class Inference:
         result: the sample (``actions (B, Ta, Da)``, and the history when recorded).
         guidance: per side, the GuidanceParams actually used (mode ``none`` without obstacles).
         c_ob: (B, 3) closest obstacle point per side, or None when no side sees an obstacle.
+        held: per side, the object the carried cost followed (None: nothing held, or cost ``ee``).
         ee_position: (B, 3) end-effector positions when the inference ran.
         control_step: the control step at which it ran.
         wall_s: seconds the sample call took.
@@ -112,6 +143,7 @@ class Inference:
     wall_s: float
     start: int
     n_executed: int
+    held: list[str | None] = field(default_factory=list)
 
 
 @dataclass
@@ -240,37 +272,54 @@ class ClosedLoop:
             batch[STATE].append(np.stack([h[STATE] for h in hist]))  # (To, Ds)
         obs = {k: np.stack(v) for k, v in batch.items()}  # (B, To, ...)
         ee = np.stack([s.obs.robot.ee_position for s in self.sides]).astype(np.float32)  # (B, 3)
-        params, c_ob = self._member_guidance(ee)
+        params, c_ob, carried, held = self._member_guidance(ee)
         seed = int(self._rng.integers(0, 2**62))  # one seed: every member shares A_T and each z
         t0 = time.perf_counter()
         with torch.no_grad():
             cond = self.model.encode_obs(obs)
         result = self.model.sample(obs, guidance=params, c_ob=c_ob, seed=seed,
-                                   return_history=self.record_history, cond=cond)
+                                   return_history=self.record_history, cond=cond, carried=carried)
         wall = time.perf_counter() - t0
         start = to - 1
         for row in range(cfg.n_action_steps):
             self._queue.append(result.actions[:, start + row].astype(np.float32))  # (B, Da)
         self.n_inferences += 1
-        self.last_inference = Inference(result, params, c_ob, ee, self.control_step, wall, start, cfg.n_action_steps)
+        self.last_inference = Inference(result, params, c_ob, ee, self.control_step, wall, start,
+                                        cfg.n_action_steps, held)
         return self.last_inference
 
-    def _member_guidance(self, ee: np.ndarray) -> tuple[list[GuidanceParams], np.ndarray | None]:
+    def _member_guidance(
+        self, ee: np.ndarray
+    ) -> tuple[list[GuidanceParams], np.ndarray | None, np.ndarray | None, list[str | None]]:
+        """Per side: its guidance, ``C_ob``, and for the carried cost the held object's points
+        (end-effector frame, zero-padded to ``(B, J, 3)``) and name."""
         first = self.sides[0].guidance
-        params, c_obs = [], []
+        params, c_obs, offsets, held = [], [], [], []
         for side, ee_i in zip(self.sides, ee):
             g = side.guidance.replace(scheduler=first.scheduler, steps=first.steps)
             cloud = side.obs.obstacle_points
+            name, pts = None, np.zeros((0, 3), np.float32)
+            if cloud is not None and len(cloud) > 0 and g.active and g.cost == "carried":
+                name, pts = held_object(side.obs, side.env.task.target_names(side.env))
             if cloud is not None and len(cloud) > 0:
-                c_obs.append(closest_obstacle_point(cloud, ee_i))
+                c_obs.append(closest_obstacle_point(cloud, ee_i, pts))
             else:
                 c_obs.append(None)
                 g = g.replace(mode="none")
+            robot = side.obs.robot
+            offsets.append(carried_offsets(pts, robot.ee_position, robot.ee_rot6d))
             params.append(g)
+            held.append(name)
         if all(c is None for c in c_obs):
-            return params, None
+            return params, None, None, held
         c_ob = np.stack([c if c is not None else e for c, e in zip(c_obs, ee)]).astype(np.float32)
-        return params, c_ob
+        carried = None
+        if any(len(o) for o in offsets):
+            j = max(len(o) for o in offsets)
+            carried = np.zeros((len(offsets), j, 3), np.float32)
+            for i, o in enumerate(offsets):
+                carried[i, : len(o)] = o
+        return params, c_ob, carried, held
 
     def step(self) -> list[Any]:
         """One control step on every side that is not done (an inference first when needed).
