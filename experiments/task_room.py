@@ -32,8 +32,9 @@ sys.path.insert(0, str(ROOT))
 import sim  # noqa: E402
 from sim import ObstacleRequest  # noqa: E402
 
-TASK_OBSTACLES = {"pour": ("bottle", "box", "kettle", "phone", "laptop"), "brush": ("bottle", "kettle"),
-                  "tape_to_drawer": ("bottle", "kettle")}
+sys.path.insert(0, str(ROOT / "experiments"))
+from run import TASK_OBSTACLES  # noqa: E402  (each task's obstacle set, as the avoidance runs use)
+
 
 
 def ghost(env: "sim.Env", name: str) -> None:

@@ -233,8 +233,8 @@ class DiffusionPolicyModel(nn.Module):
             denoiser: inference backend for steps that need no network gradient (default torch).
             cond: precomputed conditioning from :meth:`encode_obs` (skips the encoder).
             carried: ``(B, J, 3)`` the held object's points in each member's end-effector frame
-                (:func:`policy.guidance.carried_offsets`; pad with zeros), used by members whose
-                guidance ``cost`` is ``carried``; None = nothing held.
+                (:func:`policy.guidance.carried_offsets`; pad with zeros; ``J = 0`` when nothing
+                is held); required when a guided member's ``cost`` is ``carried``.
 
         Returns:
             :class:`SampleResult` with ``actions (B, Ta, Da)`` in world units.
@@ -406,9 +406,12 @@ class DiffusionPolicyModel(nn.Module):
     @staticmethod
     def _member_carried(carried: Any, b: int, params: list[GuidanceParams]) -> torch.Tensor | None:
         """``(B, J, 3)`` held points, zeroed for members whose cost is the end effector's alone."""
-        use = torch.tensor([p.cost == "carried" for p in params])
-        if carried is None or not bool(use.any()):
+        use = torch.tensor([p.cost == "carried" and p.active for p in params])
+        if not bool(use.any()):
             return None
+        if carried is None:
+            raise ValueError("guidance cost 'carried' needs the held object's points: carried=(B, J, 3) in the "
+                             "end-effector frame (policy.guidance.carried_offsets), J = 0 when nothing is held")
         c = torch.as_tensor(np.asarray(carried, dtype=np.float32))
         if c.ndim != 3 or c.shape[0] != b or c.shape[2] != 3 or not torch.isfinite(c).all():
             raise ValueError(f"carried must be finite points with shape ({b}, J, 3), got {tuple(c.shape)}")

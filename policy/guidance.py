@@ -6,6 +6,7 @@
   over waypoint positions in world metres, and its gradient with respect to the
   positions (non-zero only where a waypoint is within ``Q*``; unit length there).
 - :func:`clip_per_waypoint`: per-waypoint gradient-norm clipping.
+- :func:`rot6d_to_matrix`, :func:`carried_offsets`, :func:`body_offsets`: the carried cost's frames.
 - The ``carried`` cost (``GuidanceParams.cost``): the held object's points travel with every
   waypoint (:func:`carried_offsets` puts them in the end-effector frame once per inference,
   :func:`body_offsets` turns them by each waypoint's rotation), and each waypoint's distance
@@ -47,7 +48,9 @@ def closest_obstacle_point(
     if not np.isfinite(pts).all():
         raise ValueError("obstacle_points contain NaN or inf")
     if carried_points is not None and len(carried_points) > 0:
-        held = np.asarray(carried_points, dtype=np.float64).reshape(-1, 3)
+        held = np.asarray(carried_points, dtype=np.float64)
+        if held.ndim != 2 or held.shape[1] != 3 or not np.isfinite(held).all():
+            raise ValueError(f"carried_points must be finite (J, 3) world points, got shape {held.shape}")
         query = np.concatenate([ee[None], held])  # (K, 3)
         if pts.shape[0] * query.shape[0] >= _KDTREE_FROM * 16:
             from scipy.spatial import cKDTree
@@ -100,7 +103,7 @@ def _offsets(
     if body is None:
         delta = positions - c_ob[:, None, :]
         return torch.cat([delta[..., :2], delta[..., 2:3] * keep_z[:, None, None]], dim=-1)
-    body = torch.cat([torch.zeros_like(body[:, :, :1]), body], dim=2)  # (B, Ta, 1 + J, 3)
+    body = torch.cat([body.new_zeros((*body.shape[:2], 1, 3)), body], dim=2)  # (B, Ta, 1 + J, 3)
     delta = positions[:, :, None, :] + body - c_ob[:, None, None, :]
     delta = torch.cat([delta[..., :2], delta[..., 2:3] * keep_z[:, None, None, None]], dim=-1)
     nearest = delta.norm(dim=-1).argmin(dim=-1)  # (B, Ta)

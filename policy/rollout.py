@@ -22,7 +22,7 @@ import torch
 
 from .config import GuidanceParams
 from .diffusion import OBS_KEY, STATE, Denoiser, DiffusionPolicyModel, SampleResult
-from .guidance import closest_obstacle_point
+from .guidance import carried_offsets, closest_obstacle_point
 
 
 class Policy:
@@ -61,6 +61,7 @@ class Policy:
         *,
         guidance: GuidanceParams | None = None,
         obstacle_points: np.ndarray | None = None,
+        carried_points: np.ndarray | None = None,
     ) -> np.ndarray:
         """The next action ``(Da,)`` for one observation step.
 
@@ -69,6 +70,8 @@ class Policy:
                 ``scene_point_cloud (M, 3)`` or ``img (H, W, 3)`` uint8) and ``state (Ds,)``.
             guidance: overrides the wrapper's guidance when this call runs an inference.
             obstacle_points: ``(M, 3)`` union of obstacle clouds; None or empty = unguided.
+            carried_points: ``(J, 3)`` world points of the held object, for guidance whose
+                ``cost`` is ``carried`` (None or empty: nothing held).
 
         Returns:
             ``(Da,)`` absolute action: position (3), rotation 6-D (6), gripper command (1).
@@ -81,16 +84,22 @@ class Policy:
             raise ValueError(f"state must have shape ({self.config.state_dim},), got {step[STATE].shape}")
         self._obs.append(step)
         if not self._actions:
-            self._infer(guidance if guidance is not None else self.guidance, obstacle_points)
+            self._infer(guidance if guidance is not None else self.guidance, obstacle_points, carried_points)
         return self._actions.popleft()
 
-    def _infer(self, guidance: GuidanceParams, obstacle_points: np.ndarray | None) -> None:
+    def _infer(self, guidance: GuidanceParams, obstacle_points: np.ndarray | None,
+               carried_points: np.ndarray | None = None) -> None:
         history = list(self._obs)
         history = [history[0]] * (self.config.n_obs_steps - len(history)) + history  # pad at episode start
         batch = {k: np.stack([h[k] for h in history])[None] for k in history[0]}  # (1, To, ...)
-        c_ob = None
+        c_ob, carried = None, None
+        state = history[-1][STATE]
         if obstacle_points is not None and len(obstacle_points) > 0 and guidance.active:
-            c_ob = closest_obstacle_point(obstacle_points, history[-1][STATE][:3])
+            held = np.zeros((0, 3), np.float32)
+            if guidance.cost == "carried" and carried_points is not None:
+                held = np.asarray(carried_points, np.float32).reshape(-1, 3)
+            c_ob = closest_obstacle_point(obstacle_points, state[:3], held)
+            carried = carried_offsets(held, state[:3], state[3:9])[None]  # (1, J, 3)
         else:
             guidance = guidance.replace(mode="none")
         seed = int(self._rng.integers(0, 2**62))
@@ -98,7 +107,7 @@ class Policy:
             cond = self.model.encode_obs(batch)
         result = self.model.sample(
             batch, guidance=guidance, c_ob=c_ob, seed=seed, return_history=self.record_history,
-            denoiser=self.denoiser, cond=cond,
+            denoiser=self.denoiser, cond=cond, carried=carried,
         )
         self.last_result, self.last_c_ob = result, c_ob
         start = self.config.n_obs_steps - 1

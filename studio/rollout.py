@@ -34,9 +34,9 @@ from policy import STATE, DiffusionPolicyModel, GuidanceParams, SampleResult, cl
 from policy.diffusion import OBS_KEY
 from policy.guidance import carried_offsets
 
-# The held object, as perception sees it: the target whose segmented cloud has a point within
-# HOLD_RADIUS of the grasp point while the fingers are closed past HOLD_OPENING (fully open is
-# 8 cm). The carried cost follows at most HELD_POINTS of its points.
+# The held object, as perception sees it: the movable target whose segmented cloud has a point
+# within HOLD_RADIUS of the grasp point while the fingers are closed past HOLD_OPENING (fully
+# open is 8 cm). The carried cost follows HELD_POINTS of its points (farthest-point sampled).
 HOLD_RADIUS = 0.03
 HOLD_OPENING = 0.07
 HELD_POINTS = 64
@@ -67,9 +67,12 @@ def check_env(config: Any, env: Any) -> None:
 
 
 def held_object(obs: Any, targets: Iterable[str]) -> tuple[str | None, np.ndarray]:
-    """The target the gripper holds in ``obs`` (a ``sim.Observation``) and up to HELD_POINTS of
-    its cloud's points, world frame: ``(None, (0, 3))`` when the fingers are open or no target's
-    cloud touches the grasp point."""
+    """The object among ``targets`` that the gripper holds in ``obs`` (a ``sim.Observation``) and
+    up to HELD_POINTS of its cloud's points spread over it (farthest-point sampled), world frame:
+    ``(None, (0, 3))`` when the fingers are open or no target's cloud touches the grasp point.
+    ``targets`` should name only movable objects (a pan or a drawer is never held)."""
+    from sim.perception import farthest_point_sample
+
     none = (None, np.zeros((0, 3), np.float32))
     robot = obs.robot
     if robot.gripper_opening > HOLD_OPENING:
@@ -84,8 +87,14 @@ def held_object(obs: Any, targets: Iterable[str]) -> tuple[str | None, np.ndarra
             best, best_d = name, d
     if best is None:
         return none
-    pts = obs.object_points[best][: obs.object_counts[best]]  # farthest-point order: any prefix spreads
-    return best, np.asarray(pts[:HELD_POINTS], np.float32)
+    pts = np.asarray(obs.object_points[best][: obs.object_counts[best]], np.float32)  # the real points
+    if len(pts) > HELD_POINTS:  # (below the env's n they come in pixel order: a prefix is one patch)
+        pts = farthest_point_sample(pts, HELD_POINTS)[0]
+    return best, pts
+
+
+def _movable_targets(env: Any) -> list[str]:
+    return [t for t in env.task.target_names(env) if not env.objects[t].spec.static]
 
 
 def collisions_text(collisions: int, parts: dict[str, int]) -> str:
@@ -127,7 +136,8 @@ class Inference:
         result: the sample (``actions (B, Ta, Da)``, and the history when recorded).
         guidance: per side, the GuidanceParams actually used (mode ``none`` without obstacles).
         c_ob: (B, 3) closest obstacle point per side, or None when no side sees an obstacle.
-        held: per side, the object the carried cost followed (None: nothing held, or cost ``ee``).
+        held: per side, the object the carried cost followed (None: nothing held, or that side's
+            guidance is off, has cost ``ee`` or sees no obstacle).
         ee_position: (B, 3) end-effector positions when the inference ran.
         control_step: the control step at which it ran.
         wall_s: seconds the sample call took.
@@ -300,7 +310,7 @@ class ClosedLoop:
             cloud = side.obs.obstacle_points
             name, pts = None, np.zeros((0, 3), np.float32)
             if cloud is not None and len(cloud) > 0 and g.active and g.cost == "carried":
-                name, pts = held_object(side.obs, side.env.task.target_names(side.env))
+                name, pts = held_object(side.obs, _movable_targets(side.env))
             if cloud is not None and len(cloud) > 0:
                 c_obs.append(closest_obstacle_point(cloud, ee_i, pts))
             else:
@@ -313,12 +323,10 @@ class ClosedLoop:
         if all(c is None for c in c_obs):
             return params, None, None, held
         c_ob = np.stack([c if c is not None else e for c, e in zip(c_obs, ee)]).astype(np.float32)
-        carried = None
-        if any(len(o) for o in offsets):
-            j = max(len(o) for o in offsets)
-            carried = np.zeros((len(offsets), j, 3), np.float32)
-            for i, o in enumerate(offsets):
-                carried[i, : len(o)] = o
+        j = max(len(o) for o in offsets)  # 0 when nothing is held: then the cost is the end effector's
+        carried = np.zeros((len(offsets), j, 3), np.float32)
+        for i, o in enumerate(offsets):
+            carried[i, : len(o)] = o
         return params, c_ob, carried, held
 
     def step(self) -> list[Any]:

@@ -373,6 +373,9 @@ class Scene:
         side = self.state.loop.sides[i]
         g, f = side.guidance, side.figures
         setting = "UNGUIDED" if not g.active else f"GUIDED {g.mode} rho={g.rho:.3f} Q*={g.q_star:.2f}"
+        if g.active and g.cost == "carried":
+            held = None if self.state.loop.last_inference is None else self.state.loop.last_inference.held
+            setting += f" cost: {held[i]} + gripper" if held and len(held) > i and held[i] else " cost: gripper (nothing held)"
         clear = "-" if f.min_clearance == float("inf") else f"{f.min_clearance * 100:.1f} cm"
         done = "SUCCESS" if f.success else ("failed" if f.done else f"step {f.step}")
         return f"{setting}\ncollisions {f.collisions_text()} | min clearance {clear} | {done}"

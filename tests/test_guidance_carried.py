@@ -83,8 +83,14 @@ def test_only_members_with_the_carried_cost_move_for_the_held_object() -> None:
     assert np.abs(out[1] - base[1]).max() > 0.005  # the carried cost pushed
     with pytest.raises(ValueError, match="carried must be finite points"):
         model.sample(obs, seed=3, guidance=g.replace(cost="carried"), c_ob=c_ob, carried=local)
+    with pytest.raises(ValueError, match="needs the held object's points"):
+        model.sample(obs, seed=3, guidance=g.replace(cost="carried"), c_ob=c_ob)
+    nothing_held = model.sample(obs, seed=3, guidance=[g, g.replace(cost="carried")], c_ob=c_ob,
+                                carried=np.zeros((2, 0, 3), np.float32)).actions
+    assert np.allclose(nothing_held[1], out[0], atol=1e-5)  # J = 0: the end effector's cost alone
 
 
+@pytest.mark.slow
 def test_perception_finds_the_bowl_only_once_the_fingers_hold_it() -> None:
     env = sim.Env("pour", render=True)
     obs = env.reset(2)
@@ -102,8 +108,13 @@ def test_perception_finds_the_bowl_only_once_the_fingers_hold_it() -> None:
     assert name == "bowl" and 8 <= len(points) <= 64
     bowl = env.object_position("bowl")
     assert np.linalg.norm(points[:, :2] - bowl[:2], axis=1).max() < 0.1  # the bowl's points, not the pan's
+    whole = obs.object_points["bowl"][: obs.object_counts["bowl"]]
+    assert len(whole) > len(points)  # a sample of the cloud, spread over all of it (not one patch)
+    extent = lambda pts: pts.max(axis=0) - pts.min(axis=0)  # noqa: E731
+    assert np.all(extent(points)[:2] > 0.8 * extent(whole)[:2])
 
 
+@pytest.mark.slow
 def test_the_closed_loop_records_what_the_carried_cost_followed() -> None:
     from policy import load_model
 
@@ -115,6 +126,31 @@ def test_the_closed_loop_records_what_the_carried_cost_followed() -> None:
     held = []
     while not loop.done and loop.control_step < 48:
         if loop.needs_inference:
-            held.append(loop.infer().held[0])
+            inference = loop.infer()
+            assert inference.c_ob is not None and inference.guidance[0].cost == "carried"  # the obstacle is seen
+            held.append(inference.held[0])
         loop.step()
     assert held[0] is None and "bowl" in held  # nothing before the grasp, the bowl after it
+
+
+def test_the_policy_wrapper_passes_the_held_points_on() -> None:
+    from policy import Policy
+
+    torch.manual_seed(0)
+    eps = make_episodes()
+    model = build_model(eps, small_config()).eval()
+    step = {"point_cloud": eps[0]["point_cloud"][0], "state": eps[0]["state"][0]}
+    ee = step["state"][:3]
+    held = ee + np.array([[0.0, 0.0, -0.08]], np.float32)  # a point of the held object
+    obstacle = np.stack([ee + [0.06, 0.0, 0.0], held[0] + [0.0, 0.0, -0.02]]).astype(np.float32)  # 6 and 10 cm off
+    seen = {}
+    sample = model.sample
+    model.sample = lambda *a, **kw: seen.update(kw) or sample(*a, **kw)  # what the wrapper hands on
+    g = GuidanceParams(mode="clean", rho=0.02, q_star=0.05, steps=4, cost="carried")
+    policy = Policy(model, guidance=g, seed=0)
+    policy.select_action(step, obstacle_points=obstacle)
+    assert np.allclose(policy.last_c_ob, obstacle[0]) and seen["carried"].shape == (1, 0, 3)  # nothing held
+    policy = Policy(model, guidance=g, seed=0)
+    policy.select_action(step, obstacle_points=obstacle, carried_points=held)
+    assert np.allclose(policy.last_c_ob, obstacle[1])  # nearest to the held object
+    assert np.allclose(seen["carried"][0], carried_offsets(held, ee, step["state"][3:9]))

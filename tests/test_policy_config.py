@@ -12,7 +12,7 @@ from policy import GuidanceParams, PolicyConfig
 
 def test_guidance_round_trips_through_json() -> None:
     g = GuidanceParams(mode="noisy", rho=0.3, q_star=0.12, xy_only=True, grad="cheap", scheduler="ddpm",
-                       steps=100, clip=0.5, window=10, last_step=False)
+                       steps=100, clip=0.5, window=10, last_step=False, cost="carried")
     assert GuidanceParams.from_dict(json.loads(json.dumps(g.to_dict()))) == g
 
 

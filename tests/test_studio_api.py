@@ -80,8 +80,8 @@ def test_state_changing_calls_need_the_token(http, studio, method, path, body) -
 
 
 def test_guidance_put_takes_effect_at_the_next_inference_and_history_carries_it(http, studio) -> None:
-    r = http.put("/api/guidance", json={"rho": 0.031, "q_star": 0.12}, headers=AUTH)
-    assert r.status_code == 200 and r.json()["rho"] == pytest.approx(0.031)
+    r = http.put("/api/guidance", json={"rho": 0.031, "q_star": 0.12, "cost": "carried"}, headers=AUTH)
+    assert r.status_code == 200 and r.json()["rho"] == pytest.approx(0.031) and r.json()["cost"] == "carried"
     assert http.get("/api/guidance").json()["q_star"] == pytest.approx(0.12)
     n = studio.state.loop.n_inferences
     assert http.post("/api/rollouts", json={"action": "step"}, headers=AUTH).status_code == 200
@@ -90,7 +90,10 @@ def test_guidance_put_takes_effect_at_the_next_inference_and_history_carries_it(
     guided = [g for g in hist.guidance if g["mode"] != "none"]
     if guided:  # the guided side sees the obstacle
         assert guided[0]["rho"] == pytest.approx(0.031) and guided[0]["q_star"] == pytest.approx(0.12)
+        assert guided[0]["cost"] == "carried"
     assert studio.state.loop.sides[0].guidance.rho == pytest.approx(0.031)
+    assert studio.state.loop.sides[0].guidance.cost == "carried"
+    http.put("/api/guidance", json={"cost": "ee"}, headers=AUTH)
 
 
 @pytest.mark.parametrize("body, word", [
@@ -102,6 +105,7 @@ def test_guidance_put_takes_effect_at_the_next_inference_and_history_carries_it(
     ('{"mode": "banana"}', "mode"),
     ('{"steps": 0}', "steps"),
     ('{"colour": "red"}', "colour"),
+    ('{"cost": "arm"}', "cost"),
 ])
 def test_bad_guidance_is_422_and_the_running_rollout_continues(http, studio, body, word) -> None:
     assert http.post("/api/rollouts", json={"action": "start"}, headers=AUTH).status_code == 200
