@@ -199,7 +199,7 @@ def parts_table(prefix: str = "") -> None:
 
 
 def rho_sweep() -> None:
-    fig, ax = plt.subplots(figsize=(5, 3.2))
+    fig, ax = plt.subplots(figsize=(8, 3.6))
     found = False
     curves: dict[str, dict[float, float]] = {}  # one line per task, mode and Q*, over every grid run
     for name in ("pour_calibrate", "pour_calibrate_q020", "brush_calibrate", "brush_calibrate_wide",
@@ -229,16 +229,18 @@ def rho_sweep() -> None:
             if "rates" in doc:
                 curves.setdefault(f"{task} {m}, Q*={q:g}" + (", carried" if cost == "carried" else ""), {}).update(
                     {r: doc["rates"][f"{m}@{r:g}"]["collision_free"] for r in doc["grid"]})
-    for label, points in curves.items():
+    colours = plt.get_cmap("tab20").colors
+    for k, (label, points) in enumerate(curves.items()):
         grid = sorted(points)
-        ax.plot(grid, [points[r] for r in grid], marker="o", label=label)
+        ax.plot(grid, [points[r] for r in grid], marker="o", label=label, color=colours[k % len(colours)],
+                linestyle="--" if label.endswith("carried") else "-")
     if found:
         ax.set_xscale("log")
         ax.set_xlabel("rho (m)")
         ax.set_ylabel("collision-free")
         ax.set_ylim(0, 1.05)
         ax.set_title("rho sweep on calibration seeds: collision-free rate", fontsize=9)
-        ax.legend(fontsize=7)
+        ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.02, 0.5))
         fig.tight_layout()
         save(fig, "rho_sweep.png")
     plt.close(fig)
