@@ -100,7 +100,7 @@ def pour_q020() -> list[tuple[str, str]]:
 
 
 CARRIED = "--q-star 0.1 --cost carried"  # the held object's points in the cost, 10 cm clearance
-CARRIED_GRID = "0.03,0.1,0.3,0.5"
+CARRIED_GRID = "0.01,0.03,0.1,0.3,0.5"  # the end-effector grid's lowest value, and past its top
 
 
 def carried(task: str) -> list[tuple[str, str]]:

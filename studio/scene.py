@@ -366,16 +366,16 @@ class Scene:
             c_ob = None if inf is None or inf.c_ob is None else inf.c_ob[i]
             params = self.state.loop.sides[i].guidance if inf is None else inf.guidance[i]
             nodes.update_guidance(c_ob, params, self.show_clouds)
-            nodes.label.text = self.side_text(i)
+            nodes.label.text = self.side_text(i, inf)
 
-    def side_text(self, i: int) -> str:
-        """The label over side ``i``: its settings and figures."""
+    def side_text(self, i: int, inference: Any = None) -> str:
+        """The label over side ``i``: its settings and figures (``inference``: the shown frame's)."""
         side = self.state.loop.sides[i]
         g, f = side.guidance, side.figures
         setting = "UNGUIDED" if not g.active else f"GUIDED {g.mode} rho={g.rho:.3f} Q*={g.q_star:.2f}"
         if g.active and g.cost == "carried":
-            held = None if self.state.loop.last_inference is None else self.state.loop.last_inference.held
-            setting += f" cost: {held[i]} + gripper" if held and len(held) > i and held[i] else " cost: gripper (nothing held)"
+            held = inference.held if inference is not None else []
+            setting += f" cost: {held[i]} + gripper" if len(held) > i and held[i] else " cost: gripper (nothing held)"
         clear = "-" if f.min_clearance == float("inf") else f"{f.min_clearance * 100:.1f} cm"
         done = "SUCCESS" if f.success else ("failed" if f.done else f"step {f.step}")
         return f"{setting}\ncollisions {f.collisions_text()} | min clearance {clear} | {done}"
