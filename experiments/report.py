@@ -246,6 +246,27 @@ def rho_sweep() -> None:
     plt.close(fig)
 
 
+def brush_more_table() -> None:
+    """The two costs on brush's 20 further evaluation scenes (seeds 10-29), and with seeds 0-9 added."""
+    print("| obstacle | cost | rho (m) | scenes | unguided: success and collision-free | clean: success | clean: collision-free | "
+          "clean: success and collision-free | over seeds 0-29 (clean) |\n|---|---|---|---|---|---|---|---|---|")
+    for o in ("bottle", "kettle"):
+        for prefix, cost in (("", "ee"), ("carried_", "carried")):
+            doc, first = load(f"brush_{prefix}avoid_{o}_s10"), load(f"brush_{prefix}avoid_{o}")
+            if not doc:
+                continue
+            by = {r["mode"]: r for r in doc["results"]}
+            n = len(doc["seeds"])
+            both = "-"
+            if first:
+                f = {r["mode"]: r for r in first["results"]}["clean"]
+                hits = round(by["clean"]["success_and_collision_free"] * n + f["success_and_collision_free"] * len(first["seeds"]))
+                both = f"{hits}/{n + len(first['seeds'])}"
+            print(f"| {o} | {cost} | {by['clean']['guidance']['rho']:g} | {doc['seeds'][0]}-{doc['seeds'][-1]} | "
+                  f"{pct(by['none']['success_and_collision_free'])} | {pct(by['clean']['success'])} | "
+                  f"{pct(by['clean']['collision_free'])} | **{pct(by['clean']['success_and_collision_free'])}** | {both} |")
+
+
 def room_table() -> None:
     """experiments/task_room.py: the clearance the scripted demonstration itself keeps."""
     doc = load("task_room")
@@ -326,6 +347,7 @@ SECTIONS = {
                                                  "carried-object cost, Q* = 0.10 m, rho from each task's carried "
                                                  "calibration; 10 episodes per setting"),
     "parts_carried": lambda: parts_table("carried_"),
+    "brush_more": brush_more_table,
     "last_step": last_step_pairs,
     "probe": probe_table,
     "rho_sweep": rho_sweep,

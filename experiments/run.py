@@ -119,6 +119,21 @@ def carried(task: str) -> list[tuple[str, str]]:
     return cmds
 
 
+def brush_more() -> list[tuple[str, str]]:
+    """Brush, where the two costs differ most, on 20 more evaluation scenes (seeds 10-29): the
+    end-effector cost at the checkpoint's calibrated rho, the carried cost at its own."""
+    c = ckpt("brush")
+    cmds = [(f"brush_avoid_{o}_s10", f"eval avoidance --task brush --checkpoint {c} --obstacle {o} --seed 10 "
+                                     f"--episodes 20 --modes none,clean --json") for o in TASK_OBSTACLES["brush"]]
+    calib = OUT / "brush_carried_calibrate.json"
+    if calib.exists():
+        rho = json.loads(calib.read_text())["rho"]["clean"]
+        cmds += [(f"brush_carried_avoid_{o}_s10", f"eval avoidance --task brush --checkpoint {c} --obstacle {o} --seed 10 "
+                                                  f"--episodes 20 --modes none,clean {CARRIED} --rho {rho:g} --json")
+                 for o in TASK_OBSTACLES["brush"]]
+    return cmds
+
+
 def rho_wide() -> list[tuple[str, str]]:
     """The rho grid past 0.3 m for brush and tape_to_drawer, whose clean mode peaked at the first
     grid's edge: the same calibration seeds and obstacles, 0.3 repeated as the anchor (not written
@@ -179,6 +194,7 @@ GROUPS = {
     "matched_brush": lambda: matched("brush"),
     "scene_baseline": scene_baseline,
     "carried": lambda: [c for t in ("pour", "brush", "tape_to_drawer") for c in carried(t)],
+    "brush_more": brush_more,
 }
 
 
