@@ -351,7 +351,6 @@ class DiffusionPolicyModel(nn.Module):
             a_world = norm.unnormalize(a_k.detach())
             body = None if held is None else body_offsets(a_world[..., 3:9], held)
             g_noisy = hinge_cost_grad(a_world[..., :3], c_ob, q_star, xy_only, body)
-
             g[..., :3] = torch.where(noisy[:, None, None], g_noisy, g[..., :3])
         if bool((cheap | exact).any()):
             body = None if held is None else body_offsets(x0_world[..., 3:9], held)

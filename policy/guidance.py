@@ -47,25 +47,19 @@ def closest_obstacle_point(
         raise ValueError(f"ee_position must have 3 values (x, y, z), got shape {np.shape(ee_position)}")
     if not np.isfinite(pts).all():
         raise ValueError("obstacle_points contain NaN or inf")
+    query = ee[None]  # (K, 3): the end effector, and the held object's points when given
     if carried_points is not None and len(carried_points) > 0:
         held = np.asarray(carried_points, dtype=np.float64)
         if held.ndim != 2 or held.shape[1] != 3 or not np.isfinite(held).all():
             raise ValueError(f"carried_points must be finite (J, 3) world points, got shape {held.shape}")
-        query = np.concatenate([ee[None], held])  # (K, 3)
-        if pts.shape[0] * query.shape[0] >= _KDTREE_FROM * 16:
-            from scipy.spatial import cKDTree
-
-            dist, index = cKDTree(pts).query(query)
-            return pts[index[int(np.argmin(dist))]].astype(np.float32)
-        d2 = ((pts[:, None, :] - query[None]) ** 2).sum(axis=-1)  # (M, K)
-        return pts[int(np.argmin(d2.min(axis=1)))].astype(np.float32)
+        query = np.concatenate([query, held])
     if pts.shape[0] >= _KDTREE_FROM:
         from scipy.spatial import cKDTree
 
-        _, index = cKDTree(pts).query(ee)
-    else:
-        index = int(np.argmin(((pts - ee) ** 2).sum(axis=1)))
-    return pts[index].astype(np.float32)
+        dist, index = cKDTree(pts).query(query)
+        return pts[index[int(np.argmin(dist))]].astype(np.float32)
+    d2 = ((pts[:, None, :] - query[None]) ** 2).sum(axis=-1)  # (M, K)
+    return pts[int(np.argmin(d2.min(axis=1)))].astype(np.float32)
 
 
 def rot6d_to_matrix(rot6d: torch.Tensor) -> torch.Tensor:

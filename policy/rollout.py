@@ -97,7 +97,7 @@ class Policy:
         if obstacle_points is not None and len(obstacle_points) > 0 and guidance.active:
             held = np.zeros((0, 3), np.float32)
             if guidance.cost == "carried" and carried_points is not None:
-                held = np.asarray(carried_points, np.float32).reshape(-1, 3)
+                held = np.asarray(carried_points, np.float32)  # closest_obstacle_point checks its shape
             c_ob = closest_obstacle_point(obstacle_points, state[:3], held)
             carried = carried_offsets(held, state[:3], state[3:9])[None]  # (1, J, 3)
         else:
