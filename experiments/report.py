@@ -43,7 +43,7 @@ def pct(x: float) -> str:
 # Experiment 1's columns: observation, its encoder, the evaluation document of task T.
 REPRESENTATIONS = (("object-centric cloud", "MLP+residual, 256 pts", "{}_success"),
                    ("scene cloud (DP3)", "DP3 MLP, 512 pts", "{}_scene_success"),
-                   ("RGB (DP)", "ResNet-18, 120x120", None))
+                   ("RGB (DP)", "ResNet-18, 84x84 crop 76", "{}_rgb_success"))
 
 
 def grouped_bars(groups: list[str], series: dict[str, list[float]], title: str, plot: str) -> None:
@@ -124,7 +124,7 @@ def generalisation_table() -> None:
     rows = [("front camera (training view)", "success"), ("camera front_left", "success_camera_front_left"),
             ("camera front_right", "success_camera_front_right"), ("clutter (4 distractors)", "success_clutter"),
             ("similar (2 look-alikes)", "success_similar"), ("instance (other geometry)", "success_instance")]
-    runs = (("object-centric", "pour"), ("scene cloud (DP3)", "pour_scene"), ("RGB (DP)", None))
+    runs = (("object-centric", "pour"), ("scene cloud (DP3)", "pour_scene"), ("RGB (DP)", "pour_rgb"))
     print("| pour, condition | episodes | " + " | ".join(label for label, _ in runs) + " |\n|---|---|" + "---|" * len(runs))
     for label, name in rows:
         docs = [load(f"{run}_{name}") if run else None for _, run in runs]

@@ -156,6 +156,10 @@ def last_step() -> list[tuple[str, str]]:
 # from the stored 1,024, as DP3 does for its MetaWorld tasks).
 ENCODER_VARIANTS = {"dp3_mlp": "--encoder dp3_mlp --prediction sample", "pointnet": "--encoder pointnet --prediction sample"}
 SCENE = "--obs scene --encoder dp3_mlp --points 512 --prediction sample"
+# The RGB (DP) baseline at diffusion_policy's simulation recipe: 84x84 images, random 76x76
+# crops (the centre crop at inference), ResNet-18 with group norm. At the stored 120x120 a
+# step costs 2.0 s here; at 84 an epoch of pour takes about 47 s, so a run is about an hour.
+RGB = "--obs rgb --image-size 84 --prediction sample"
 # Epsilon prediction at the same budget is the first round's run of the task (runs/train/<task>,
 # 80 epochs; pour's before its continuation), evaluated again under the current rules.
 EPSILON_RUNS = {"pour": ("pour80_success", "runs/train/pour"), "brush": ("brush_epsilon_success", "runs/train/brush")}
@@ -179,6 +183,10 @@ def scene_baseline() -> list[tuple[str, str]]:
     return [c for t in ("pour", "brush", "bottle_upright", "tape_to_drawer") for c in variant(t, "scene", SCENE)]
 
 
+def rgb_baseline() -> list[tuple[str, str]]:
+    return [c for t in ("pour", "brush", "bottle_upright", "tape_to_drawer") for c in variant(t, "rgb", RGB)]
+
+
 GROUPS = {
     "pour": lambda: task_group("pour", TASK_OBSTACLES["pour"]),
     "pour_generalisation": pour_generalisation,
@@ -193,6 +201,10 @@ GROUPS = {
     "matched_pour": lambda: matched("pour"),
     "matched_brush": lambda: matched("brush"),
     "scene_baseline": scene_baseline,
+    "rgb_baseline": rgb_baseline,
+    "pour_generalisation_rgb": lambda: pour_generalisation("pour_rgb"),
+    # pour's RGB run with its generalisation conditions, before the other tasks' RGB runs
+    "pour_rgb": lambda: variant("pour", "rgb", RGB) + pour_generalisation("pour_rgb"),
     "carried": lambda: [c for t in ("pour", "brush", "tape_to_drawer") for c in carried(t)],
     "brush_more": brush_more,
 }

@@ -80,7 +80,7 @@ def save_checkpoint(model: DiffusionPolicyModel, directory: str | Path, *, fp16:
 
 def _visual_shape(cfg: PolicyConfig) -> list[int]:
     if cfg.obs_type == "rgb":
-        return [cfg.n_obs_steps, *cfg.image_size, 3]
+        return [cfg.n_obs_steps, *(cfg.render_size or cfg.image_size), 3]  # what the camera gives
     return [cfg.n_obs_steps, cfg.n_points, 3]
 
 

@@ -148,7 +148,10 @@ class PolicyConfig:
     # Observation
     obs_type: str = "points"  # points: object-centric (B, To, N, 3); scene: DP3 scene cloud; rgb: images
     n_points: int = 256  # N (points and scene)
-    image_size: tuple[int, int] = (120, 120)  # (H, W) of rgb observations
+    image_size: tuple[int, int] = (120, 120)  # (H, W) of the images the encoder sees (before its crop)
+    # (H, W) the camera renders at when that differs from image_size (`train --image-size`):
+    # such images are area-filtered to image_size, as the stored ones were for training
+    render_size: tuple[int, int] | None = None
     crop_size: tuple[int, int] = (108, 108)  # random crop in training, centre crop at inference
     state_dim: int = STATE_DIM
     # Encoder
@@ -203,6 +206,11 @@ class PolicyConfig:
             raise ValueError(f"normalizer_margin must be >= 0, got {self.normalizer_margin=}")
         if self.obs_type == "rgb" and any(c > s for c, s in zip(self.crop_size, self.image_size)):
             raise ValueError(f"crop_size must fit in image_size, got {self.crop_size=}, {self.image_size=}")
+        if self.render_size is not None and (self.obs_type != "rgb" or any(
+                r < s for r, s in zip(self.render_size, self.image_size))):
+            raise ValueError("render_size is the camera's size before the area filter shrinks images to image_size: "
+                             f"it needs obs_type 'rgb' and at least image_size, got {self.render_size=}, "
+                             f"{self.image_size=}, {self.obs_type=!r}")
         if isinstance(self.guidance, Mapping):
             raise TypeError("guidance must be a GuidanceParams; use PolicyConfig.from_dict for mappings")
 
@@ -221,6 +229,7 @@ class PolicyConfig:
         data = dataclasses.asdict(self)
         data["image_size"] = list(self.image_size)
         data["crop_size"] = list(self.crop_size)
+        data["render_size"] = None if self.render_size is None else list(self.render_size)
         return data
 
     @classmethod
@@ -230,7 +239,7 @@ class PolicyConfig:
         values = dict(data)
         if "guidance" in values:
             values["guidance"] = GuidanceParams.from_dict(values["guidance"])
-        for name in ("image_size", "crop_size"):
-            if name in values:
+        for name in ("image_size", "crop_size", "render_size"):
+            if values.get(name) is not None:
                 values[name] = tuple(values[name])
         return cls(**values)

@@ -32,7 +32,7 @@ from diffusers import DDIMScheduler, DDPMScheduler
 from torch import nn
 
 from .config import GuidanceParams, PolicyConfig
-from .encoders import build_encoder
+from .encoders import area_resize, build_encoder
 from .guidance import body_offsets, clip_per_waypoint, hinge_cost, hinge_cost_grad
 from .normalizer import LinearNormalizer
 from .unet import ConditionalUnet1D
@@ -170,6 +170,12 @@ class DiffusionPolicyModel(nn.Module):
         flat = visual.reshape(b * to, *visual.shape[2:])  # (B*To, N, 3) or (B*To, H, W, 3)
         if cfg.obs_type != "rgb":
             flat = self.points_normalizer.normalize(flat.float())
+        elif tuple(flat.shape[1:3]) != tuple(cfg.image_size):
+            if cfg.render_size is None or tuple(flat.shape[1:3]) != tuple(cfg.render_size):
+                sizes = " or ".join(f"{h}x{w}" for h, w in filter(None, (cfg.image_size, cfg.render_size)))
+                raise ValueError(f"this policy takes {sizes} (HxW) images, got {flat.shape[1]}x{flat.shape[2]}; "
+                                 "studio.rollout.env_options(config) builds an env that renders them")
+            flat = area_resize(flat, cfg.image_size)  # as the training images were
         features = self.encoder(flat).reshape(b, to, -1)  # (B, To, F)
         state_n = self.state_normalizer.normalize(state)  # (B, To, Ds)
         return torch.cat([features, state_n], dim=-1).reshape(b, -1)

@@ -147,6 +147,15 @@ class ResNet18Encoder(nn.Module):
         return self.head(x.mean(dim=(-2, -1)))
 
 
+def area_resize(images: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """``(B, H, W, 3)`` uint8 images shrunk to ``size = (h, w)`` by an area filter, rounded back
+    to uint8: what `lan-o3dp train --image-size` does to the stored images, and what the policy
+    does at inference to images rendered at its ``render_size``."""
+    x = torch.as_tensor(images).permute(0, 3, 1, 2).float()
+    small = nn.functional.interpolate(x, size=tuple(size), mode="area")
+    return small.round().clamp(0, 255).to(torch.uint8).permute(0, 2, 3, 1)
+
+
 def build_encoder(config: PolicyConfig) -> nn.Module:
     """The encoder named by ``config.encoder``."""
     if config.encoder == "mlp_residual":

@@ -67,17 +67,13 @@ def resample_clouds(episodes: list[dict[str, Any]], key: str, n: int) -> list[di
 
 
 def resize_images(episodes: list[dict[str, Any]], size: int) -> list[dict[str, Any]]:
-    """Each episode's ``img (T, H, W, 3)`` uint8 resized to ``size x size`` with an area filter."""
+    """Each episode's ``img (T, H, W, 3)`` uint8 resized to ``size x size`` with the area filter
+    that the policy applies at inference (``policy.encoders.area_resize``)."""
     import numpy as np
-    import torch
-    import torch.nn.functional as F
 
-    out = []
-    for ep in episodes:
-        img = torch.as_tensor(np.asarray(ep["img"])).permute(0, 3, 1, 2).float()
-        small = F.interpolate(img, size=(size, size), mode="area").round().clamp(0, 255).to(torch.uint8)
-        out.append({**ep, "img": small.permute(0, 2, 3, 1).numpy()})
-    return out
+    from policy.encoders import area_resize
+
+    return [{**ep, "img": area_resize(np.asarray(ep["img"]), (size, size)).numpy()} for ep in episodes]
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -99,12 +95,18 @@ def _train(args: argparse.Namespace) -> int:
     if args.points is not None:
         episodes = resample_clouds(episodes, VISUAL_KEYS[args.obs], args.points)
     if args.image_size is not None:
+        stored_size = tuple(episodes[0]["img"].shape[1:3])
+        if args.image_size > min(stored_size):
+            raise CliError(f"--image-size shrinks the stored {stored_size[0]}x{stored_size[1]} images; "
+                           f"give at most {min(stored_size)}, got {args.image_size}")
         episodes = resize_images(episodes, args.image_size)
     import policy  # torch: only once the store is known to be usable
     visual = episodes[0][VISUAL_KEYS[args.obs]]
     shape: dict[str, Any] = {"n_points": visual.shape[1]}
     if args.obs == "rgb":  # random crops of 90% a side, as diffusion_policy's 84 -> 76 and 240 -> 216
         shape = {"image_size": tuple(visual.shape[1:3]), "crop_size": tuple(int(round(0.9 * d)) for d in visual.shape[1:3])}
+        if args.image_size is not None:  # the env renders at the stored size and the policy filters it down
+            shape["render_size"] = stored_size
     encoder = args.encoder or ("resnet18" if args.obs == "rgb" else "mlp_residual")
     try:
         config = policy.PolicyConfig(
@@ -155,8 +157,9 @@ def register(commands: argparse._SubParsersAction, bench: argparse._SubParsersAc
     p.add_argument("--points", type=int, default=None,
                    help="farthest-point sample each stored cloud down to this many points (default: as stored)")
     p.add_argument("--image-size", type=int, default=None,
-                   help="resize the stored images to this many pixels a side (area filter) before training; "
-                        "the policy's env then renders at that size (default: as stored)")
+                   help="shrink the stored images to this many pixels a side (area filter) before training; "
+                        "at inference the env renders at the stored size and the policy applies the same "
+                        "filter (default: as stored)")
     p.add_argument("--encoder", default=None,
                    help="mlp_residual (default for clouds), dp3_mlp, pointnet, resnet18 (rgb)")
     p.add_argument("--prediction", choices=("epsilon", "sample"), default="sample",

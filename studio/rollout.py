@@ -48,8 +48,9 @@ def env_options(config: Any) -> dict[str, Any]:
     # every observation comes from the rendered camera (a non-rendering env observes empty clouds)
     if config.obs_type == "scene":
         return {"render": True, "scene_cloud": True, "n_scene_points": config.n_points}
-    if config.obs_type == "rgb":
-        return {"render": True, "image_size": tuple(config.image_size)}
+    if config.obs_type == "rgb":  # the size the training images were rendered at; the policy filters them down
+        h, w = config.render_size or config.image_size
+        return {"render": True, "image_size": (w, h)}  # sim.Env takes (width, height)
     return {"render": True, "n_points": config.n_points}
 
 

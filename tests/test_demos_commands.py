@@ -191,13 +191,15 @@ def test_scene_baseline_trains_on_resampled_clouds_and_evaluates_at_their_size(s
 @pytest.mark.slow
 def test_rgb_baseline_trains_on_resized_images_and_evaluates_at_their_size(store_path: Path, tmp_path: Path) -> None:
     """`--obs rgb --image-size S` trains on S x S images (crops of 90% a side, as diffusion_policy's
-    84 -> 76), and `eval success` renders the workcell's camera at S."""
+    84 -> 76); at inference the camera renders at the stored size and the policy filters the
+    images down the same way, so evaluation sees what training saw."""
     run = tmp_path / "rgb"
     doc = json.loads(run_cli("train", "--task", TASK, "--demos", store_path, "--out", run, "--epochs", 1, "--obs", "rgb",
                              "--image-size", 48, "--batch-size", 4, "--preset", "micro", "--threads", 1,
                              "--json", "--no-progress").stdout)
     config = json.loads((Path(doc["checkpoint"]) / "config.json").read_text())["config"]
     assert config["image_size"] == [48, 48] and config["crop_size"] == [43, 43] and config["encoder"] == "resnet18"
+    assert config["render_size"] == [120, 120]  # the store's images
     out = json.loads(run_cli("eval", "success", "--task", TASK, "--checkpoint", doc["checkpoint"], "--episodes", 1,
                              "--json").stdout)
     assert out["episodes"] == 1 and out["per_episode"][0]["steps"] > 0
@@ -205,3 +207,6 @@ def test_rgb_baseline_trains_on_resized_images_and_evaluates_at_their_size(store
     err = json.loads(run_cli("train", "--task", TASK, "--demos", store_path, "--out", run, "--image-size", 48,
                              "--json", expect=2).stdout)
     assert "needs --obs rgb" in err["error"]
+    err = json.loads(run_cli("train", "--task", TASK, "--demos", store_path, "--out", run, "--obs", "rgb",
+                             "--image-size", 160, "--json", expect=2).stdout)
+    assert "shrinks the stored 120x120 images; give at most 120, got 160" in err["error"]

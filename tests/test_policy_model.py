@@ -350,3 +350,27 @@ def test_a_continued_run_starts_from_the_checkpoint_and_checks_the_architecture(
     assert meta["extra"]["training"]["init"] == str(first)
     with pytest.raises(ValueError, match="cannot continue from .*prediction_type='sample'"):
         train(eps, small_config(task="unit", prediction_type="epsilon"), tmp_path / "d", epochs=1, progress=False, init=fresh)
+
+
+def test_rgb_policy_filters_images_rendered_at_its_render_size_as_training_did() -> None:
+    """A policy trained on shrunk images (`train --image-size`) takes the camera's full-size
+    images and area-filters them itself: the features match those of images filtered the way
+    the training images were, and any third size is refused with both sizes named."""
+    from policy.encoders import area_resize
+
+    cfg = small_config(obs_type="rgb", encoder="resnet18", image_size=(24, 24), crop_size=(20, 20),
+                       render_size=(48, 48))
+    model = build_model(make_episodes(1, t=18, rgb=True), cfg).eval()
+    rng = np.random.default_rng(0)
+    big = rng.integers(0, 256, size=(1, cfg.n_obs_steps, 48, 48, 3), dtype=np.uint8)
+    state = np.zeros((1, cfg.n_obs_steps, cfg.state_dim), np.float32)
+    small = area_resize(big[0], (24, 24)).numpy()[None]
+    assert small.shape == (1, cfg.n_obs_steps, 24, 24, 3)
+    assert np.array_equal(small[0, 0, 0, 0], big[0, 0, :2, :2].reshape(4, 3).mean(0).round().astype(np.uint8))
+    with torch.no_grad():
+        assert torch.equal(model.encode_obs({"img": big, "state": state}), model.encode_obs({"img": small, "state": state}))
+        with pytest.raises(ValueError, match=r"takes 24x24 or 48x48 \(HxW\) images, got 36x36"):
+            model.encode_obs({"img": big[:, :, :36, :36], "state": state})
+    assert PolicyConfig.from_dict(cfg.to_dict()).render_size == (48, 48)
+    with pytest.raises(ValueError, match="render_size"):
+        small_config(obs_type="rgb", encoder="resnet18", image_size=(24, 24), crop_size=(20, 20), render_size=(16, 16))
