@@ -70,7 +70,8 @@ def task_group(task: str, obstacles: tuple[str, ...], calib_episodes: int = 4) -
 
 
 def pour_generalisation(run: str = "pour") -> list[tuple[str, str]]:
-    """Experiment 3 for one of pour's policies: ``pour`` (shipped) or ``pour_scene`` (the DP3 baseline)."""
+    """Experiment 3 for one of pour's policies: ``pour`` (shipped), ``pour_scene`` (the DP3
+    baseline) or ``pour_rgb`` (the DP baseline)."""
     c = ckpt("pour") if run == "pour" else f"runs/train/{run}/checkpoint"
     cmds = [(f"{run}_success_camera_{cam}", f"eval success --task pour --checkpoint {c} --camera {cam} --episodes {GEN_EPISODES} --json")
             for cam in ("front_left", "front_right")]

@@ -240,6 +240,6 @@ class PolicyConfig:
         if "guidance" in values:
             values["guidance"] = GuidanceParams.from_dict(values["guidance"])
         for name in ("image_size", "crop_size", "render_size"):
-            if values.get(name) is not None:
+            if name in values and not (name == "render_size" and values[name] is None):
                 values[name] = tuple(values[name])
         return cls(**values)

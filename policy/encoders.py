@@ -151,7 +151,10 @@ def area_resize(images: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     """``(B, H, W, 3)`` uint8 images shrunk to ``size = (h, w)`` by an area filter, rounded back
     to uint8: what `lan-o3dp train --image-size` does to the stored images, and what the policy
     does at inference to images rendered at its ``render_size``."""
-    x = torch.as_tensor(images).permute(0, 3, 1, 2).float()
+    images = torch.as_tensor(images)
+    if images.dtype != torch.uint8:
+        raise TypeError(f"area_resize filters uint8 camera images, got {images.dtype}")
+    x = images.permute(0, 3, 1, 2).float()
     small = nn.functional.interpolate(x, size=tuple(size), mode="area")
     return small.round().clamp(0, 255).to(torch.uint8).permute(0, 2, 3, 1)
 

@@ -9,6 +9,7 @@ capped at 0.9999. ``train`` writes into ``run_dir``: ``checkpoint/`` (EMA weight
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 import math
 import time
@@ -88,6 +89,9 @@ def _init_model(init: str | Path, config: PolicyConfig) -> DiffusionPolicyModel:
     if differ:
         raise ValueError(f"cannot continue from {init}: its {', '.join(f'{k}={old.get(k)!r}' for k in differ)} "
                          f"differ from this run's {', '.join(f'{k}={new.get(k)!r}' for k in differ)}")
+    # not architecture, but how this run's images were made: a checkpoint from before render_size
+    # existed would otherwise evaluate on native low-resolution renders
+    model.config = dataclasses.replace(model.config, render_size=config.render_size)
     return model
 
 

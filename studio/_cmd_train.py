@@ -105,8 +105,8 @@ def _train(args: argparse.Namespace) -> int:
     shape: dict[str, Any] = {"n_points": visual.shape[1]}
     if args.obs == "rgb":  # random crops of 90% a side, as diffusion_policy's 84 -> 76 and 240 -> 216
         shape = {"image_size": tuple(visual.shape[1:3]), "crop_size": tuple(int(round(0.9 * d)) for d in visual.shape[1:3])}
-        if args.image_size is not None:  # the env renders at the stored size and the policy filters it down
-            shape["render_size"] = stored_size
+        if args.image_size is not None and stored_size != shape["image_size"]:
+            shape["render_size"] = stored_size  # the env renders at the stored size; the policy filters it down
     encoder = args.encoder or ("resnet18" if args.obs == "rgb" else "mlp_residual")
     try:
         config = policy.PolicyConfig(

@@ -64,7 +64,8 @@ def check_env(config: Any, env: Any) -> None:
         raise ValueError(f"this {config.obs_type!r} policy needs an env built with "
                          + ", ".join(f"{k}={v!r}" for k, v in differ.items())
                          + " (got " + ", ".join(f"{k}={have[k]!r}" for k in differ) + "); "
-                         "studio.rollout.env_options(config) gives the keyword arguments")
+                         + ("sim.Env's image_size is (width, height); " if "image_size" in differ else "")
+                         + "studio.rollout.env_options(config) gives the keyword arguments")
 
 
 def held_object(obs: Any, targets: Iterable[str]) -> tuple[str | None, np.ndarray]:

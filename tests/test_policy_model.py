@@ -371,6 +371,8 @@ def test_rgb_policy_filters_images_rendered_at_its_render_size_as_training_did()
         assert torch.equal(model.encode_obs({"img": big, "state": state}), model.encode_obs({"img": small, "state": state}))
         with pytest.raises(ValueError, match=r"takes 24x24 or 48x48 \(HxW\) images, got 36x36"):
             model.encode_obs({"img": big[:, :, :36, :36], "state": state})
+        with pytest.raises(ValueError, match="uint8"):  # float images would be rounded to black
+            model.encode_obs({"img": big.astype(np.float32) / 255, "state": state})
     assert PolicyConfig.from_dict(cfg.to_dict()).render_size == (48, 48)
     with pytest.raises(ValueError, match="render_size"):
         small_config(obs_type="rgb", encoder="resnet18", image_size=(24, 24), crop_size=(20, 20), render_size=(16, 16))

@@ -90,3 +90,26 @@ def test_the_loop_refuses_an_env_that_does_not_observe_what_the_model_needs() ->
         ClosedLoop(model, [fitting], guidance=[GuidanceParams()])  # the env it asks for is accepted
         fitting.close()
     env.close()
+
+
+def test_an_rgb_policy_trained_on_shrunk_images_asks_for_an_env_at_its_render_size() -> None:
+    """`train --image-size` records the camera's size; the loop wants an env rendering at it,
+    in sim.Env's (width, height) order, and refuses one with the axes swapped."""
+    from dataclasses import replace
+
+    from studio.rollout import env_options
+
+    config = replace(TINY, obs_type="rgb", encoder="resnet18", image_size=(24, 32), crop_size=(20, 28),
+                     render_size=(48, 64))
+    assert env_options(config)["image_size"] == (64, 48)
+    model = untrained_model(config, np.zeros(10, np.float32))
+    fitting = sim.Env("pour", **env_options(config))
+    assert fitting.reset(0).rgb.shape == (48, 64, 3)  # (H, W, 3): what the policy filters to 24x32
+    loop = ClosedLoop(model, [fitting], guidance=[GuidanceParams(mode="none", steps=2)], seed=0)
+    loop.reset(0)
+    assert loop.run(1)[0].step == 1  # the policy took the 48x64 images
+    swapped = sim.Env("pour", render=True, image_size=(48, 64))
+    with pytest.raises(ValueError, match=r"image_size=\(64, 48\).*\(width, height\)"):
+        ClosedLoop(model, [swapped], guidance=[GuidanceParams()])
+    fitting.close()
+    swapped.close()
