@@ -46,16 +46,29 @@ REPRESENTATIONS = (("object-centric cloud", "MLP+residual, 256 pts", "{}_success
                    ("RGB (DP)", "ResNet-18, 84x84 crop 76", "{}_rgb_success"))
 
 
-def grouped_bars(groups: list[str], series: dict[str, list[float]], title: str, plot: str) -> None:
+def training_times() -> None:
+    """Experiment 1's runs: epochs and wall-clock minutes of each observation type's run per task."""
+    runs = (("object-centric", "train_{}_sample"), ("scene cloud (DP3)", "train_{}_scene"), ("RGB (DP), 84x84", "train_{}_rgb"))
+    print("| task | epochs | " + " | ".join(f"{label}: minutes" for label, _ in runs) + " |\n|---|---|" + "---|" * len(runs))
+    for task in TASKS:
+        docs = [load(pattern.format(task)) for _, pattern in runs]
+        epochs = next((str(d["epochs"]) for d in docs if d), "-")
+        print(f"| {task} | {epochs} | " + " | ".join(f"{d['seconds'] / 60:.0f}" if d else "not run" for d in docs) + " |")
+
+
+def grouped_bars(groups: list[str], series: dict[str, list[float]], title: str, plot: str,
+                 ylabel: str = "success (20 episodes)") -> None:
     """One bar per (group, series) pair, the series side by side within each group; saved as ``plot``."""
     fig, ax = plt.subplots(figsize=(6.5, 3.2))
     width = 0.8 / len(series)
     for j, (label, values) in enumerate(series.items()):
-        ax.bar([i + (j - (len(series) - 1) / 2) * width for i in range(len(groups))], values, width, label=label)
+        bars = ax.bar([i + (j - (len(series) - 1) / 2) * width for i in range(len(groups))], values, width, label=label)
+        # the rate over each bar, so that 0% reads apart from a run that was not made (no bar, no label)
+        ax.bar_label(bars, labels=["" if v != v else f"{100 * v:.0f}" for v in values], fontsize=5, padding=1)
     ax.set_xticks(range(len(groups)), groups, fontsize=7)
     ax.set_ylim(0, 1.2)  # room above the bars for the legend
     ax.set_yticks([0, 0.2, 0.4, 0.6, 0.8, 1.0])
-    ax.set_ylabel("success (20 episodes)")
+    ax.set_ylabel(ylabel)
     ax.set_title(title, fontsize=9)
     ax.legend(fontsize=7, loc="upper center", ncol=len(series))
     fig.tight_layout()
@@ -77,9 +90,9 @@ def success_table() -> None:
             cells.append(pct(doc["success_rate"]) if doc else "not run")
         print(f"| {task} | {episodes} | " + " | ".join(cells) + " |")
     print("| **mean** | | " + " | ".join(
-        (f"**{pct(sum(r) / len(r))}**" + ("" if len(r) == len(TASKS) else f" ({len(r)} tasks)")) if r else "-"
+        (f"**{pct(sum(r) / len(r))}**" + ("" if len(r) == len(TASKS) else f" ({len(r)} of {len(TASKS)} tasks)")) if r else "-"
         for r in rates.values()) + " |")
-    measured = {obs: [(load(p.format(t)) or {}).get("success_rate", 0.0) for t in TASKS]
+    measured = {obs: [(load(p.format(t)) or {}).get("success_rate", float("nan")) for t in TASKS]  # no bar: not run
                 for obs, _, p in REPRESENTATIONS if rates[obs]}
     if len(measured) > 1:
         grouped_bars(list(TASKS), measured, "observation type, same U-Net and budget", "representation.png")
@@ -126,10 +139,21 @@ def generalisation_table() -> None:
             ("similar (2 look-alikes)", "success_similar"), ("instance (other geometry)", "success_instance")]
     runs = (("object-centric", "pour"), ("scene cloud (DP3)", "pour_scene"), ("RGB (DP)", "pour_rgb"))
     print("| pour, condition | episodes | " + " | ".join(label for label, _ in runs) + " |\n|---|---|" + "---|" * len(runs))
-    for label, name in rows:
+    changed: list[list[float]] = [[] for _ in runs]
+    for i, (label, name) in enumerate(rows):
         docs = [load(f"{run}_{name}") if run else None for _, run in runs]
         episodes = next((str(d["episodes"]) for d in docs if d), "-")
         print(f"| {label} | {episodes} | " + " | ".join(pct(d["success_rate"]) if d else "not run" for d in docs) + " |")
+        for j, d in enumerate(docs):
+            if d and i > 0:
+                changed[j].append(d["success_rate"])
+    print(f"| **mean of the {len(rows) - 1} changed conditions** | | " + " | ".join(
+        f"**{pct(sum(c) / len(c))}**" if len(c) == len(rows) - 1 else "-" for c in changed) + " |")
+    series = {label: [(load(f"{run}_{name}") or {}).get("success_rate", float("nan")) for _, name in rows]
+              for (label, run), c in zip(runs, changed) if c}
+    grouped_bars([label.replace(" (", "\n(").replace("camera ", "camera\n") for label, _ in rows], series,
+                 "pour: training view and five changed conditions", "generalisation.png",
+                 ylabel="success (20 / 10 episodes)")
 
 
 def avoidance_rows(prefix: str = "", suffix: str = "", tasks=("pour", "brush", "tape_to_drawer")) -> list[tuple[str, str, dict]]:
@@ -334,6 +358,7 @@ def last_step_pairs() -> None:
 
 # Template marker -> what fills it (docs/results.md is experiments/results_template.md filled in).
 SECTIONS = {
+    "rgb_budget": training_times,
     "success": success_table,
     "matched": matched_table,
     "generalisation": generalisation_table,
