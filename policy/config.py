@@ -20,6 +20,10 @@ SCHEDULERS = ("ddpm", "ddim")
 # What the cost measures against C_ob: "ee", the end-effector's waypoints (the paper); "carried",
 # also the points of the object the gripper holds, carried along each waypoint's pose.
 COST_KINDS = ("ee", "carried")
+# Which obstacle point each waypoint is measured against: "once", one C_ob per inference, the
+# point nearest to the current end effector (the paper); "per_waypoint", every waypoint's own
+# nearest point of the obstacle cloud, found again at each denoising step.
+C_OB_KINDS = ("once", "per_waypoint")
 OBS_TYPES = ("points", "scene", "rgb")
 ENCODERS = ("mlp_residual", "dp3_mlp", "pointnet", "resnet18")
 POINT_ENCODERS = ("mlp_residual", "dp3_mlp", "pointnet")
@@ -83,6 +87,10 @@ class GuidanceParams:
     # end effector and the held object's cloud, moved rigidly with each waypoint's pose, so
     # Q* becomes a clearance from the object's surface instead of a radius around the grasp.
     cost: str = "ee"
+    # "once": one C_ob per inference, nearest to the current end effector (the paper);
+    # "per_waypoint": each waypoint's nearest obstacle point, so a trajectory that runs past
+    # the far side of a large obstacle is pushed from the side it runs through.
+    c_ob: str = "once"
 
     def __post_init__(self) -> None:
         if self.mode not in GUIDANCE_MODES:
@@ -93,6 +101,8 @@ class GuidanceParams:
             raise ValueError(f"guidance scheduler must be one of {SCHEDULERS}, got {self.scheduler=!r}")
         if self.cost not in COST_KINDS:
             raise ValueError(f"guidance cost must be one of {COST_KINDS}, got {self.cost=!r}")
+        if self.c_ob not in C_OB_KINDS:
+            raise ValueError(f"guidance c_ob must be one of {C_OB_KINDS}, got {self.c_ob=!r}")
         for name in ("rho", "q_star"):
             value = getattr(self, name)
             if _bad_number(value) or value < 0:

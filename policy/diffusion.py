@@ -14,7 +14,8 @@ of :meth:`DiffusionPolicyModel.sample`, for each batch member:
    ``D`` (on ``A_k`` for ``noisy``, on ``A_0|k`` for ``clean``) with respect to ``A_k``
    expressed in world units, ``s`` the normaliser's half-range (see docs/policy.md). With the
    ``carried`` cost, each waypoint's distance is that of its nearest held point, turned by
-   the waypoint's own rotation on the same trajectory.
+   the waypoint's own rotation on the same trajectory. With ``c_ob = "per_waypoint"``, each
+   waypoint is measured against its own nearest obstacle point on that trajectory.
 
 Shapes: ``points (B, To, N, 3)`` or ``img (B, To, H, W, 3)``, ``state (B, To, Ds)``,
 ``action (B, Ta, Da)``; everything passed in and returned is in world units.
@@ -33,7 +34,7 @@ from torch import nn
 
 from .config import GuidanceParams, PolicyConfig
 from .encoders import area_resize, build_encoder
-from .guidance import body_offsets, clip_per_waypoint, hinge_cost, hinge_cost_grad
+from .guidance import body_offsets, clip_per_waypoint, hinge_cost, hinge_cost_grad, nearest_obstacle_points
 from .normalizer import LinearNormalizer
 from .unet import ConditionalUnet1D
 
@@ -227,6 +228,7 @@ class DiffusionPolicyModel(nn.Module):
         denoiser: Denoiser | None = None,
         cond: torch.Tensor | None = None,
         carried: np.ndarray | torch.Tensor | None = None,
+        obstacle_cloud: np.ndarray | torch.Tensor | None = None,
     ) -> SampleResult:
         """Draw ``B`` action trajectories, each member with its own guidance.
 
@@ -243,6 +245,10 @@ class DiffusionPolicyModel(nn.Module):
             carried: ``(B, J, 3)`` the held object's points in each member's end-effector frame
                 (:func:`policy.guidance.carried_offsets`; pad with zeros; ``J = 0`` when nothing
                 is held); required when a guided member's ``cost`` is ``carried``.
+            obstacle_cloud: ``(B, K, 3)`` obstacle points per member (at most
+                :data:`policy.guidance.CLOUD_POINTS`, :func:`policy.guidance.subsample_cloud`;
+                pad by repeating a point); required when a guided member's ``c_ob`` is
+                ``per_waypoint``. ``c_ob`` stays the point shown and used by ``once`` members.
 
         Returns:
             :class:`SampleResult` with ``actions (B, Ta, Da)`` in world units.
@@ -257,6 +263,7 @@ class DiffusionPolicyModel(nn.Module):
         scheduler = self.scheduler(kind, steps)
         c_ob_t = self._member_c_ob(c_ob, b, params)
         held = self._member_carried(carried, b, params)
+        cloud, per_wp = self._member_cloud(obstacle_cloud, b, params)
         gens = self._generators(seed, b)
 
         norm = self.action_normalizer
@@ -300,7 +307,7 @@ class DiffusionPolicyModel(nn.Module):
             if any_guided:
                 g = self._guidance_gradient(
                     a_k, x0, x0_world, a_in if need_graph else None, t, c_ob_t, q_star, xy_only,
-                    guided & is_noisy, guided & is_clean & ~exact, guided & exact, held,
+                    guided & is_noisy, guided & is_clean & ~exact, guided & exact, held, cloud, per_wp,
                 )
                 g = clip_per_waypoint(g, clip) * (rho * guided.to(g.dtype))[:, None, None]
                 a_prev = a_prev - g / s  # a world displacement of -rho * g per waypoint
@@ -311,7 +318,8 @@ class DiffusionPolicyModel(nn.Module):
                     hist_cost.append(np.full(b, np.nan))
                 else:
                     body = None if held is None else body_offsets(x0_world[..., 3:9], held)
-                    hist_cost.append(hinge_cost(x0_world[..., :3], c_ob_t, q_star, xy_only, body).numpy())
+                    c = _c_ob_on(x0_world[..., :3], c_ob_t, cloud, per_wp, xy_only, body)
+                    hist_cost.append(hinge_cost(x0_world[..., :3], c, q_star, xy_only, body).numpy())
                 hist_guided.append(guided.numpy())
             a_k = a_prev.detach()
 
@@ -343,6 +351,8 @@ class DiffusionPolicyModel(nn.Module):
         cheap: torch.Tensor,
         exact: torch.Tensor,
         held: torch.Tensor | None = None,
+        cloud: torch.Tensor | None = None,
+        per_wp: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """``grad_{A_k} D`` in world units, ``(B, Ta, Da)``, for the members flagged in each mode.
 
@@ -350,7 +360,9 @@ class DiffusionPolicyModel(nn.Module):
         skipped (1/sqrt(abar_k) for epsilon, identity for sample). clean/exact: autograd
         through the network; the world-frame gradient is ``s^-1 J^T s dD/da`` (s = half-range).
         ``held (B, J, 3)``: carried points (end-effector frame), turned by each waypoint's own
-        rotation on the trajectory the cost is measured on.
+        rotation on the trajectory the cost is measured on. ``cloud (B, K, 3)``: obstacle points
+        for the members flagged ``per_wp``, whose waypoints each take their nearest one as ``C_ob``
+        on that same trajectory.
         """
         norm = self.action_normalizer
         s = norm.half_range
@@ -358,11 +370,13 @@ class DiffusionPolicyModel(nn.Module):
         if bool(noisy.any()):
             a_world = norm.unnormalize(a_k.detach())
             body = None if held is None else body_offsets(a_world[..., 3:9], held)
-            g_noisy = hinge_cost_grad(a_world[..., :3], c_ob, q_star, xy_only, body)
+            c = _c_ob_on(a_world[..., :3], c_ob, cloud, per_wp, xy_only, body)
+            g_noisy = hinge_cost_grad(a_world[..., :3], c, q_star, xy_only, body)
             g[..., :3] = torch.where(noisy[:, None, None], g_noisy, g[..., :3])
         if bool((cheap | exact).any()):
             body = None if held is None else body_offsets(x0_world[..., 3:9], held)
-            g_clean = hinge_cost_grad(x0_world[..., :3], c_ob, q_star, xy_only, body)
+            c = _c_ob_on(x0_world[..., :3], c_ob, cloud, per_wp, xy_only, body)
+            g_clean = hinge_cost_grad(x0_world[..., :3], c, q_star, xy_only, body)
             if bool(cheap.any()):
                 factor = 1.0
                 if self.config.prediction_type == "epsilon":
@@ -425,6 +439,22 @@ class DiffusionPolicyModel(nn.Module):
         return c * use.to(c.dtype)[:, None, None]
 
     @staticmethod
+    def _member_cloud(cloud: Any, b: int, params: list[GuidanceParams]) -> tuple[torch.Tensor | None, torch.Tensor]:
+        """``(B, K, 3)`` obstacle points (None when no guided member measures per waypoint) and
+        which members do."""
+        per_wp = torch.tensor([p.c_ob == "per_waypoint" and p.active for p in params])
+        if not bool(per_wp.any()):
+            return None, per_wp
+        if cloud is None:
+            raise ValueError("guidance c_ob 'per_waypoint' needs the obstacle points: obstacle_cloud=(B, K, 3), "
+                             "at most policy.guidance.CLOUD_POINTS per member (policy.guidance.subsample_cloud)")
+        c = torch.as_tensor(np.array(cloud, dtype=np.float32))
+        if c.ndim != 3 or c.shape[0] != b or c.shape[1] < 1 or c.shape[2] != 3 or not torch.isfinite(c).all():
+            raise ValueError(f"obstacle_cloud must be finite points with shape ({b}, K, 3), K >= 1, "
+                             f"got {tuple(c.shape)}")
+        return c, per_wp
+
+    @staticmethod
     def _generators(seed: int | Sequence[int] | None, b: int) -> list[torch.Generator]:
         if seed is None:
             seeds = torch.randint(0, 2**62, (b,)).tolist()
@@ -435,3 +465,16 @@ class DiffusionPolicyModel(nn.Module):
             if len(seeds) != b:
                 raise ValueError(f"seed holds {len(seeds)} values but the batch has {b} members")
         return [torch.Generator().manual_seed(x) for x in seeds]
+
+
+def _c_ob_on(
+    positions: torch.Tensor, c_ob: torch.Tensor, cloud: torch.Tensor | None, per_wp: torch.Tensor,
+    xy_only: torch.Tensor, body: torch.Tensor | None,
+) -> torch.Tensor:
+    """The ``C_ob`` the cost measures ``positions (B, Ta, 3)`` against: ``c_ob (B, 3)``, or, when a
+    cloud is given, ``(B, Ta, 3)`` with each ``per_wp`` member's waypoints at their own nearest
+    obstacle point."""
+    if cloud is None:
+        return c_ob
+    near = nearest_obstacle_points(positions, cloud, xy_only, body)
+    return torch.where(per_wp[:, None, None], near, c_ob[:, None, :].expand_as(near))

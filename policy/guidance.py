@@ -13,6 +13,10 @@
   is that of its nearest point, the end effector included. ``C_ob`` is then the obstacle point
   nearest to the end effector or the held object.
 
+- ``c_ob = "per_waypoint"`` (``GuidanceParams.c_ob``): :func:`nearest_obstacle_points` gives
+  every waypoint its own nearest obstacle point (of at most :data:`CLOUD_POINTS` obstacle points,
+  :func:`subsample_cloud`), measured from the waypoint or its held points, at each denoising step.
+
 How the sampler turns this world-frame gradient into a step (so that ρ is in metres) is in
 :mod:`policy.diffusion` and docs/policy.md.
 """
@@ -23,6 +27,18 @@ import numpy as np
 import torch
 
 _KDTREE_FROM = 2048  # points; below this brute force is faster than building a tree
+CLOUD_POINTS = 256  # obstacle points the per-waypoint cost searches (one object's cloud in the env)
+
+
+def subsample_cloud(points: np.ndarray, k: int = CLOUD_POINTS) -> np.ndarray:
+    """At most ``k`` of ``points (M, 3)``, evenly strided (clouds arrive farthest-point sampled
+    or in pixel order, so a stride keeps them spread), float32."""
+    pts = np.asarray(points, dtype=np.float32)
+    if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0 or not np.isfinite(pts).all():
+        raise ValueError(f"obstacle points must be a non-empty finite (M, 3) array, got shape {pts.shape}")
+    if len(pts) <= k:
+        return pts
+    return pts[np.linspace(0, len(pts) - 1, k).round().astype(int)]
 
 
 def closest_obstacle_point(
@@ -85,20 +101,38 @@ def body_offsets(rot6d: torch.Tensor, carried: torch.Tensor) -> torch.Tensor:
     return torch.einsum("btij,bnj->btni", rot, carried)
 
 
+def nearest_obstacle_points(
+    positions: torch.Tensor, cloud: torch.Tensor, xy_only: torch.Tensor, body: torch.Tensor | None = None
+) -> torch.Tensor:
+    """Each waypoint's own ``C_ob``, ``(B, Ta, 3)``: the point of ``cloud (B, K, 3)`` nearest to
+    the waypoint ``positions (B, Ta, 3)`` or, with ``body (B, Ta, J, 3)``, to any of its held
+    points; distances in x, y only where ``xy_only (B,)``. Pad ``cloud`` by repeating a point."""
+    query = positions[:, :, None, :]  # (B, Ta, Q, 3): the end effector, then the held points
+    if body is not None:
+        query = query + torch.cat([body.new_zeros((*body.shape[:2], 1, 3)), body], dim=2)
+    delta = query[:, :, :, None, :] - cloud[:, None, None, :, :]  # (B, Ta, Q, K, 3)
+    keep_z = (~xy_only).to(delta.dtype)[:, None, None, None]
+    d2 = delta[..., 0] ** 2 + delta[..., 1] ** 2 + keep_z * delta[..., 2] ** 2
+    index = d2.flatten(2).argmin(dim=-1) % cloud.shape[1]  # (B, Ta): the nearest pair's obstacle point
+    return torch.gather(cloud, 1, index[..., None].expand(-1, -1, 3))
+
+
 def _offsets(
     positions: torch.Tensor, c_ob: torch.Tensor, xy_only: torch.Tensor, body: torch.Tensor | None = None
 ) -> torch.Tensor:
-    """``positions (B, Ta, 3)`` minus ``c_ob (B, 3)``, z zeroed where ``xy_only (B,)``.
+    """``positions (B, Ta, 3)`` minus ``c_ob`` (``(B, 3)``, or ``(B, Ta, 3)``: one per waypoint),
+    z zeroed where ``xy_only (B,)``.
 
     With ``body (B, Ta, J, 3)`` (held points' world offsets per waypoint), the offset of each
     waypoint's nearest point to ``C_ob``, the end effector itself included.
     """
     keep_z = (~xy_only).to(positions.dtype)
+    c = c_ob[:, None, :] if c_ob.dim() == 2 else c_ob  # (B, 1 or Ta, 3)
     if body is None:
-        delta = positions - c_ob[:, None, :]
+        delta = positions - c
         return torch.cat([delta[..., :2], delta[..., 2:3] * keep_z[:, None, None]], dim=-1)
     body = torch.cat([body.new_zeros((*body.shape[:2], 1, 3)), body], dim=2)  # (B, Ta, 1 + J, 3)
-    delta = positions[:, :, None, :] + body - c_ob[:, None, None, :]
+    delta = positions[:, :, None, :] + body - c[:, :, None, :]
     delta = torch.cat([delta[..., :2], delta[..., 2:3] * keep_z[:, None, None, None]], dim=-1)
     nearest = delta.norm(dim=-1).argmin(dim=-1)  # (B, Ta)
     return torch.gather(delta, 2, nearest[..., None, None].expand(-1, -1, 1, 3)).squeeze(2)
@@ -108,7 +142,7 @@ def hinge_cost(
     positions: torch.Tensor, c_ob: torch.Tensor, q_star: torch.Tensor, xy_only: torch.Tensor,
     body: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """``D`` per member: ``positions (B, Ta, 3)``, ``c_ob (B, 3)``, ``q_star (B,)``, ``xy_only (B,)``,
+    """``D`` per member: ``positions (B, Ta, 3)``, ``c_ob (B, 3)`` or ``(B, Ta, 3)``, ``q_star (B,)``, ``xy_only (B,)``,
     optional held points ``body (B, Ta, J, 3)`` -> ``(B,)``."""
     dist = _offsets(positions, c_ob, xy_only, body).norm(dim=-1)  # (B, Ta)
     return torch.relu(q_star[:, None] - dist).sum(dim=-1)

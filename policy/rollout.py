@@ -22,7 +22,7 @@ import torch
 
 from .config import GuidanceParams
 from .diffusion import OBS_KEY, STATE, Denoiser, DiffusionPolicyModel, SampleResult
-from .guidance import carried_offsets, closest_obstacle_point
+from .guidance import carried_offsets, closest_obstacle_point, subsample_cloud
 
 
 class Policy:
@@ -92,7 +92,7 @@ class Policy:
         history = list(self._obs)
         history = [history[0]] * (self.config.n_obs_steps - len(history)) + history  # pad at episode start
         batch = {k: np.stack([h[k] for h in history])[None] for k in history[0]}  # (1, To, ...)
-        c_ob, carried = None, None
+        c_ob, carried, cloud = None, None, None
         state = history[-1][STATE]
         if obstacle_points is not None and len(obstacle_points) > 0 and guidance.active:
             held = np.zeros((0, 3), np.float32)
@@ -100,6 +100,8 @@ class Policy:
                 held = np.asarray(carried_points, np.float32)  # closest_obstacle_point checks its shape
             c_ob = closest_obstacle_point(obstacle_points, state[:3], held)
             carried = carried_offsets(held, state[:3], state[3:9])[None]  # (1, J, 3)
+            if guidance.c_ob == "per_waypoint":
+                cloud = subsample_cloud(obstacle_points)[None]  # (1, K, 3)
         else:
             guidance = guidance.replace(mode="none")
         seed = int(self._rng.integers(0, 2**62))
@@ -107,7 +109,7 @@ class Policy:
             cond = self.model.encode_obs(batch)
         result = self.model.sample(
             batch, guidance=guidance, c_ob=c_ob, seed=seed, return_history=self.record_history,
-            denoiser=self.denoiser, cond=cond, carried=carried,
+            denoiser=self.denoiser, cond=cond, carried=carried, obstacle_cloud=cloud,
         )
         self.last_result, self.last_c_ob = result, c_ob
         start = self.config.n_obs_steps - 1

@@ -141,7 +141,7 @@ def _guidance_flags(args: argparse.Namespace) -> dict:
     return {k: v for k, v in {
         "q_star": args.q_star, "steps": args.steps, "scheduler": args.scheduler, "grad": args.grad,
         "clip": args.clip, "window": args.window, "xy_only": True if args.xy_only else None,
-        "last_step": False if args.no_last_step else None, "cost": args.cost,
+        "last_step": False if args.no_last_step else None, "cost": args.cost, "c_ob": args.c_ob,
     }.items() if v is not None}
 
 
@@ -248,3 +248,6 @@ def _guidance_args(a: argparse.ArgumentParser) -> None:
     a.add_argument("--no-last-step", action="store_true", help="no guidance on the final step (ablation)")
     a.add_argument("--cost", choices=["ee", "carried"], default=None,
                    help="ee: the end effector's waypoints (the paper); carried: also the held object's points")
+    a.add_argument("--c-ob", choices=["once", "per_waypoint"], default=None,
+                   help="once: one obstacle point per inference, nearest the end effector (the paper); "
+                        "per_waypoint: each waypoint's own nearest obstacle point")

@@ -30,7 +30,7 @@ from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel, ConfigDict, Field, create_model, model_validator
 
 from policy import GUIDANCE_MODES, GuidanceParams
-from policy.config import COST_KINDS
+from policy.config import C_OB_KINDS, COST_KINDS
 from studio.language import MAX_CHARS
 
 WEB_ASSETS = Path(__file__).resolve().parent.parent / "web_assets"
@@ -47,6 +47,8 @@ def _guidance_field_type(name: str, hint: Any) -> Any:
         return Literal["ddpm", "ddim"]
     if name == "cost":
         return Literal[COST_KINDS]  # type: ignore[valid-type]
+    if name == "c_ob":
+        return Literal[C_OB_KINDS]  # type: ignore[valid-type]
     return hint
 
 

@@ -149,6 +149,9 @@ class _ClientPanel:
             c["g_last_step"] = gui.add_checkbox("guide last step", g.last_step)
             c["g_cost"] = gui.add_dropdown("cost from", ("ee", "carried"), initial_value=g.cost,
                                            hint="ee: the gripper's waypoints (paper); carried: also the held object's points")
+            c["g_c_ob"] = gui.add_dropdown("C_ob", ("once", "per_waypoint"), initial_value=g.c_ob,
+                                           hint="once: one obstacle point per inference (paper); "
+                                                "per_waypoint: each waypoint's nearest obstacle point")
             c["g_compare"] = gui.add_dropdown("right side", ("unguided", "noisy", "clean"), initial_value="unguided",
                                               hint="what the comparison side runs (same rho and Q*)")
         for key in [k for k in c if k.startswith("g_")]:
@@ -162,7 +165,7 @@ class _ClientPanel:
             steps=int(c["g_steps"].value), scheduler=c["g_scheduler"].value, grad=c["g_grad"].value,
             xy_only=bool(c["g_xy_only"].value), clip=float(c["g_clip"].value) or None,
             window=int(c["g_window"].value) or None, last_step=bool(c["g_last_step"].value),
-            cost=c["g_cost"].value)
+            cost=c["g_cost"].value, c_ob=c["g_c_ob"].value)
 
     def _on_guidance(self, event: Any) -> None:
         state = self.owner.studio.state
@@ -329,7 +332,7 @@ class Panels:
         shown = {"g_mode": g.mode, "g_rho": float(g.rho), "g_q_star": float(g.q_star), "g_steps": int(g.steps),
                  "g_scheduler": g.scheduler, "g_grad": g.grad, "g_xy_only": g.xy_only,
                  "g_clip": float(g.clip or 0.0), "g_window": int(g.window or 0), "g_last_step": g.last_step,
-                 "g_cost": g.cost}
+                 "g_cost": g.cost, "g_c_ob": g.c_ob}
         with self._lock:
             panels = [p for p in self.clients.values() if p.authorised]
         for panel in panels:

@@ -32,7 +32,7 @@ import torch
 
 from policy import STATE, DiffusionPolicyModel, GuidanceParams, SampleResult, closest_obstacle_point
 from policy.diffusion import OBS_KEY
-from policy.guidance import carried_offsets
+from policy.guidance import CLOUD_POINTS, carried_offsets, subsample_cloud
 
 # The held object, as perception sees it: the movable target whose segmented cloud has a point
 # within HOLD_RADIUS of the grasp point while the fingers are closed past HOLD_OPENING (fully
@@ -284,13 +284,14 @@ class ClosedLoop:
             batch[STATE].append(np.stack([h[STATE] for h in hist]))  # (To, Ds)
         obs = {k: np.stack(v) for k, v in batch.items()}  # (B, To, ...)
         ee = np.stack([s.obs.robot.ee_position for s in self.sides]).astype(np.float32)  # (B, 3)
-        params, c_ob, carried, held = self._member_guidance(ee)
+        params, c_ob, carried, held, cloud = self._member_guidance(ee)
         seed = int(self._rng.integers(0, 2**62))  # one seed: every member shares A_T and each z
         t0 = time.perf_counter()
         with torch.no_grad():
             cond = self.model.encode_obs(obs)
         result = self.model.sample(obs, guidance=params, c_ob=c_ob, seed=seed,
-                                   return_history=self.record_history, cond=cond, carried=carried)
+                                   return_history=self.record_history, cond=cond, carried=carried,
+                                   obstacle_cloud=cloud)
         wall = time.perf_counter() - t0
         start = to - 1
         for row in range(cfg.n_action_steps):
@@ -302,11 +303,12 @@ class ClosedLoop:
 
     def _member_guidance(
         self, ee: np.ndarray
-    ) -> tuple[list[GuidanceParams], np.ndarray | None, np.ndarray | None, list[str | None]]:
-        """Per side: its guidance, ``C_ob``, and for the carried cost the held object's points
-        (end-effector frame, zero-padded to ``(B, J, 3)``) and name."""
+    ) -> tuple[list[GuidanceParams], np.ndarray | None, np.ndarray | None, list[str | None], np.ndarray | None]:
+        """Per side: its guidance, ``C_ob``, for the carried cost the held object's points
+        (end-effector frame, zero-padded to ``(B, J, 3)``) and name, and for ``c_ob =
+        per_waypoint`` the obstacle cloud (``(B, K, 3)``, padded by repeating a point)."""
         first = self.sides[0].guidance
-        params, c_obs, offsets, held = [], [], [], []
+        params, c_obs, offsets, held, clouds = [], [], [], [], []
         for side, ee_i in zip(self.sides, ee):
             g = side.guidance.replace(scheduler=first.scheduler, steps=first.steps)
             cloud = side.obs.obstacle_points
@@ -315,21 +317,25 @@ class ClosedLoop:
                 name, pts = held_object(side.obs, _movable_targets(side.env))
             if cloud is not None and len(cloud) > 0:
                 c_obs.append(closest_obstacle_point(cloud, ee_i, pts))
+                clouds.append(subsample_cloud(cloud, CLOUD_POINTS))
             else:
                 c_obs.append(None)
+                clouds.append(ee_i[None].astype(np.float32))  # never read: this side is unguided
                 g = g.replace(mode="none")
             robot = side.obs.robot
             offsets.append(carried_offsets(pts, robot.ee_position, robot.ee_rot6d))
             params.append(g)
             held.append(name)
         if all(c is None for c in c_obs):
-            return params, None, None, held
+            return params, None, None, held, None
         c_ob = np.stack([c if c is not None else e for c, e in zip(c_obs, ee)]).astype(np.float32)
         j = max(len(o) for o in offsets)  # 0 when nothing is held: then the cost is the end effector's
         carried = np.zeros((len(offsets), j, 3), np.float32)
         for i, o in enumerate(offsets):
             carried[i, : len(o)] = o
-        return params, c_ob, carried, held
+        k = max(len(c) for c in clouds)
+        cloud = np.stack([np.concatenate([c, np.repeat(c[:1], k - len(c), axis=0)]) for c in clouds])
+        return params, c_ob, carried, held, cloud.astype(np.float32)
 
     def step(self) -> list[Any]:
         """One control step on every side that is not done (an inference first when needed).

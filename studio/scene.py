@@ -376,6 +376,8 @@ class Scene:
         if g.active and g.cost == "carried":
             held = inference.held if inference is not None else []
             setting += f" cost: {held[i]} + gripper" if len(held) > i and held[i] else " cost: gripper (nothing held)"
+        if g.active and g.c_ob == "per_waypoint":
+            setting += " C_ob per waypoint"
         clear = "-" if f.min_clearance == float("inf") else f"{f.min_clearance * 100:.1f} cm"
         done = "SUCCESS" if f.success else ("failed" if f.done else f"step {f.step}")
         return f"{setting}\ncollisions {f.collisions_text()} | min clearance {clear} | {done}"

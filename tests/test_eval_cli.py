@@ -54,11 +54,13 @@ def test_eval_success_reports_every_seeded_episode(checkpoint):
 
 def test_eval_avoidance_gives_one_row_per_mode_on_the_same_scene(checkpoint):
     out = run("avoidance", "--task", "reach_target", "--checkpoint", checkpoint, "--obstacle", "box",
-              "--at", "0.5,0.1", "--episodes", "1", "--modes", "none,clean", "--rho", "clean=0.03", "--json")
+              "--at", "0.5,0.1", "--episodes", "1", "--modes", "none,clean", "--rho", "clean=0.03",
+              "--c-ob", "per_waypoint", "--json")
     assert out.returncode == 0, out.stderr[-2000:]
     doc = json.loads(out.stdout)
     assert doc["obstacle"] == "box" and [r["mode"] for r in doc["results"]] == ["none", "clean"]
     assert doc["results"][1]["guidance"]["rho"] == 0.03 and doc["results"][1]["guidance"]["mode"] == "clean"
+    assert doc["results"][1]["guidance"]["c_ob"] == "per_waypoint"
     for r in doc["results"]:
         assert set(r) >= {"episodes", "success", "collision_free", "success_and_collision_free"}
         assert r["success_and_collision_free"] <= min(r["success"], r["collision_free"])

@@ -80,8 +80,10 @@ def test_state_changing_calls_need_the_token(http, studio, method, path, body) -
 
 
 def test_guidance_put_takes_effect_at_the_next_inference_and_history_carries_it(http, studio) -> None:
-    r = http.put("/api/guidance", json={"rho": 0.031, "q_star": 0.12, "cost": "carried"}, headers=AUTH)
+    r = http.put("/api/guidance", json={"rho": 0.031, "q_star": 0.12, "cost": "carried", "c_ob": "per_waypoint"},
+                 headers=AUTH)
     assert r.status_code == 200 and r.json()["rho"] == pytest.approx(0.031) and r.json()["cost"] == "carried"
+    assert r.json()["c_ob"] == "per_waypoint"
     assert http.get("/api/guidance").json()["q_star"] == pytest.approx(0.12)
     n = studio.state.loop.n_inferences
     assert http.post("/api/rollouts", json={"action": "step"}, headers=AUTH).status_code == 200
@@ -90,10 +92,10 @@ def test_guidance_put_takes_effect_at_the_next_inference_and_history_carries_it(
     guided = [g for g in hist.guidance if g["mode"] != "none"]
     if guided:  # the guided side sees the obstacle
         assert guided[0]["rho"] == pytest.approx(0.031) and guided[0]["q_star"] == pytest.approx(0.12)
-        assert guided[0]["cost"] == "carried"
+        assert guided[0]["cost"] == "carried" and guided[0]["c_ob"] == "per_waypoint"
     assert studio.state.loop.sides[0].guidance.rho == pytest.approx(0.031)
     assert studio.state.loop.sides[0].guidance.cost == "carried"
-    http.put("/api/guidance", json={"cost": "ee"}, headers=AUTH)
+    http.put("/api/guidance", json={"cost": "ee", "c_ob": "once"}, headers=AUTH)
 
 
 @pytest.mark.parametrize("body, word", [
@@ -106,6 +108,7 @@ def test_guidance_put_takes_effect_at_the_next_inference_and_history_carries_it(
     ('{"steps": 0}', "steps"),
     ('{"colour": "red"}', "colour"),
     ('{"cost": "arm"}', "cost"),
+    ('{"c_ob": "all"}', "c_ob"),
 ])
 def test_bad_guidance_is_422_and_the_running_rollout_continues(http, studio, body, word) -> None:
     assert http.post("/api/rollouts", json={"action": "start"}, headers=AUTH).status_code == 200
