@@ -51,7 +51,8 @@ def main() -> None:
                 for rho in ((0.0,) if mode == "none" else (0.003, 0.01, 0.03, 0.1)):
                     for last_step in ((True,) if mode == "none" else (True, False)):
                         g = model.config.guidance.replace(mode=mode, rho=rho, q_star=q_star, scheduler=scheduler,
-                                                          steps=steps, last_step=last_step)
+                                                          steps=steps, last_step=last_step,
+                                                          c_ob="once")  # the probe measures the one C_ob
                         a = model.sample(obs, guidance=g, c_ob=c_ob, seed=0).actions[0, :, :3]
                         rows.append({"scheduler": f"{scheduler}-{steps}", "q_star": q_star, "mode": mode, "rho": rho,
                                      "last_step": last_step,

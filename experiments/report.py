@@ -228,15 +228,17 @@ def rho_sweep() -> None:
     curves: dict[str, dict[float, float]] = {}  # one line per task, mode and Q*, over every grid run
     for name in ("pour_calibrate", "pour_calibrate_q020", "brush_calibrate", "brush_calibrate_wide",
                  "tape_to_drawer_calibrate", "tape_to_drawer_calibrate_wide",
-                 "pour_carried_calibrate", "brush_carried_calibrate", "tape_to_drawer_carried_calibrate"):
+                 "pour_carried_calibrate", "brush_carried_calibrate", "tape_to_drawer_carried_calibrate",
+                 "pour_per_waypoint_calibrate", "brush_per_waypoint_calibrate", "tape_to_drawer_per_waypoint_calibrate"):
         doc = load(name)
         if not doc:
             continue
         found = True
         q = doc["guidance"].get("q_star", 0.1)
         cost = doc["guidance"].get("cost", "ee")
+        per_wp = doc["guidance"].get("c_ob", "once") == "per_waypoint"
         task = doc["task"]
-        print(f"\n`{name}`: {task}, Q* = {q:g} m, cost {cost}, calibration seeds {doc['seeds'][0]}..{doc['seeds'][-1]}, "
+        print(f"\n`{name}`: {task}, Q* = {q:g} m, cost {cost}" + (", C_ob per waypoint" if per_wp else "") + ", calibration seeds {doc['seeds'][0]}..{doc['seeds'][-1]}, "
               f"obstacles {', '.join(doc['obstacles'])}; best rho {doc['rho']}. Cells: success and collision-free"
               + (" (success / collision-free)" if "rates" in doc else "") + "\n")
         print("| rho (m) | " + " | ".join(m for m in doc["rho"]) + " |\n|---|" + "---|" * len(doc["rho"]))
@@ -251,13 +253,14 @@ def rho_sweep() -> None:
             print(f"| {r:g} | " + " | ".join(cells) + " |")
         for m in doc["rho"]:
             if "rates" in doc:
-                curves.setdefault(f"{task} {m}, Q*={q:g}" + (", carried" if cost == "carried" else ""), {}).update(
+                variant = ", carried" if cost == "carried" else (", per waypoint" if per_wp else "")
+                curves.setdefault(f"{task} {m}, Q*={q:g}{variant}", {}).update(
                     {r: doc["rates"][f"{m}@{r:g}"]["collision_free"] for r in doc["grid"]})
     colours = plt.get_cmap("tab20").colors
     for k, (label, points) in enumerate(curves.items()):
         grid = sorted(points)
         ax.plot(grid, [points[r] for r in grid], marker="o", label=label, color=colours[k % len(colours)],
-                linestyle="--" if label.endswith("carried") else "-")
+                linestyle="--" if label.endswith("carried") else (":" if label.endswith("per waypoint") else "-"))
     if found:
         ax.set_xscale("log")
         ax.set_xlabel("rho (m)")
@@ -372,6 +375,9 @@ SECTIONS = {
                                                  "carried-object cost, Q* = 0.10 m, rho from each task's carried "
                                                  "calibration; 10 episodes per setting"),
     "parts_carried": lambda: parts_table("carried_"),
+    "avoidance_per_waypoint": lambda: avoidance_table(avoidance_rows("per_waypoint_"), "avoidance_per_waypoint.png",
+                                                      "C_ob per waypoint, Q* = 0.10 m, rho from each task's own "
+                                                      "calibration; 10 episodes per setting"),
     "brush_more": brush_more_table,
     "last_step": last_step_pairs,
     "probe": probe_table,

@@ -101,23 +101,38 @@ def pour_q020() -> list[tuple[str, str]]:
 
 
 CARRIED = "--q-star 0.1 --cost carried"  # the held object's points in the cost, 10 cm clearance
-CARRIED_GRID = "0.01,0.03,0.1,0.3,0.5"  # the end-effector grid's lowest value, and past its top
+VARIANT_GRID = "0.01,0.03,0.1,0.3,0.5"  # the cost variants: the end-effector grid and 0.5 past its top
+
+
+def cost_variant(task: str, name: str, flags: str, grid: str) -> list[tuple[str, str]]:
+    """A guidance variant (``flags``) on one task: its own rho calibration over ``grid`` on the
+    calibration seeds (not written into the checkpoint), then the task's obstacles at the rho
+    it found. Documents ``<task>_<name>_calibrate`` and ``<task>_<name>_avoid_<obstacle>``."""
+    c, obstacles = ckpt(task), TASK_OBSTACLES[task]
+    cmds = [(f"{task}_{name}_calibrate", f"eval calibrate --task {task} --checkpoint {c} --obstacles {','.join(obstacles)} "
+                                         f"--episodes 4 --rhos {grid} {flags} --json")]
+    calib = OUT / f"{task}_{name}_calibrate.json"
+    if calib.exists():  # the avoidance commands use the rho it found (so --list shows them only after it ran)
+        rho = json.loads(calib.read_text())["rho"]
+        both = f"{flags} --rho noisy={rho['noisy']:g},clean={rho['clean']:g}"
+        cmds += [(f"{task}_{name}_avoid_{o}", f"eval avoidance --task {task} --checkpoint {c} --obstacle {o} "
+                                              f"--episodes {AVOID_EPISODES} --modes none,noisy,clean {both} --json")
+                 for o in obstacles]
+    return cmds
 
 
 def carried(task: str) -> list[tuple[str, str]]:
-    """The carried-object cost on one task: its own rho calibration on the calibration seeds (not
-    written into the checkpoint), then the task's obstacles at the rho it found."""
-    c, obstacles = ckpt(task), TASK_OBSTACLES[task]
-    cmds = [(f"{task}_carried_calibrate", f"eval calibrate --task {task} --checkpoint {c} --obstacles {','.join(obstacles)} "
-                                          f"--episodes 4 --rhos {CARRIED_GRID} {CARRIED} --json")]
-    calib = OUT / f"{task}_carried_calibrate.json"
-    if calib.exists():  # the avoidance commands use the rho it found (so --list shows them only after it ran)
-        rho = json.loads(calib.read_text())["rho"]
-        flags = f"{CARRIED} --rho noisy={rho['noisy']:g},clean={rho['clean']:g}"
-        cmds += [(f"{task}_carried_avoid_{o}", f"eval avoidance --task {task} --checkpoint {c} --obstacle {o} "
-                                               f"--episodes {AVOID_EPISODES} --modes none,noisy,clean {flags} --json")
-                 for o in obstacles]
-    return cmds
+    """The carried-object cost on one task, at its own calibrated rho."""
+    return cost_variant(task, "carried", CARRIED, VARIANT_GRID)
+
+
+# Each waypoint's own nearest obstacle point instead of one C_ob per inference (the paper's
+# end-effector cost otherwise), over the carried cost's grid.
+PER_WAYPOINT = "--q-star 0.1 --c-ob per_waypoint"
+
+
+def per_waypoint(task: str) -> list[tuple[str, str]]:
+    return cost_variant(task, "per_waypoint", PER_WAYPOINT, VARIANT_GRID)
 
 
 def brush_more() -> list[tuple[str, str]]:
@@ -207,6 +222,7 @@ GROUPS = {
     # pour's RGB run with its generalisation conditions, before the other tasks' RGB runs
     "pour_rgb": lambda: variant("pour", "rgb", RGB) + pour_generalisation("pour_rgb"),
     "carried": lambda: [c for t in ("pour", "brush", "tape_to_drawer") for c in carried(t)],
+    "per_waypoint": lambda: [c for t in ("pour", "brush", "tape_to_drawer") for c in per_waypoint(t)],
     "brush_more": brush_more,
 }
 

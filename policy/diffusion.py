@@ -34,7 +34,8 @@ from torch import nn
 
 from .config import GuidanceParams, PolicyConfig
 from .encoders import area_resize, build_encoder
-from .guidance import body_offsets, clip_per_waypoint, hinge_cost, hinge_cost_grad, nearest_obstacle_points
+from .guidance import (CLOUD_POINTS, body_offsets, clip_per_waypoint, hinge_cost, hinge_cost_grad,
+                       nearest_obstacle_points)
 from .normalizer import LinearNormalizer
 from .unet import ConditionalUnet1D
 
@@ -452,6 +453,9 @@ class DiffusionPolicyModel(nn.Module):
         if c.ndim != 3 or c.shape[0] != b or c.shape[1] < 1 or c.shape[2] != 3 or not torch.isfinite(c).all():
             raise ValueError(f"obstacle_cloud must be finite points with shape ({b}, K, 3), K >= 1, "
                              f"got {tuple(c.shape)}")
+        if c.shape[1] > CLOUD_POINTS:  # the search is (B, Ta, held points, K): keep K bounded
+            raise ValueError(f"obstacle_cloud holds {c.shape[1]} points a member; give at most {CLOUD_POINTS} "
+                             "(policy.guidance.subsample_cloud)")
         return c, per_wp
 
     @staticmethod
@@ -476,5 +480,8 @@ def _c_ob_on(
     obstacle point."""
     if cloud is None:
         return c_ob
-    near = nearest_obstacle_points(positions, cloud, xy_only, body)
-    return torch.where(per_wp[:, None, None], near, c_ob[:, None, :].expand_as(near))
+    out = c_ob[:, None, :].expand_as(positions).clone()
+    rows = per_wp.nonzero()[:, 0]  # search only for the members that measure per waypoint
+    out[rows] = nearest_obstacle_points(positions[rows], cloud[rows], xy_only[rows],
+                                        None if body is None else body[rows])
+    return out

@@ -110,10 +110,11 @@ def nearest_obstacle_points(
     query = positions[:, :, None, :]  # (B, Ta, Q, 3): the end effector, then the held points
     if body is not None:
         query = query + torch.cat([body.new_zeros((*body.shape[:2], 1, 3)), body], dim=2)
-    delta = query[:, :, :, None, :] - cloud[:, None, None, :, :]  # (B, Ta, Q, K, 3)
-    keep_z = (~xy_only).to(delta.dtype)[:, None, None, None]
-    d2 = delta[..., 0] ** 2 + delta[..., 1] ** 2 + keep_z * delta[..., 2] ** 2
-    index = d2.flatten(2).argmin(dim=-1) % cloud.shape[1]  # (B, Ta): the nearest pair's obstacle point
+    b, ta, q = query.shape[:3]
+    keep_z = torch.ones(b, 1, 3, dtype=query.dtype)
+    keep_z[:, :, 2] = (~xy_only).to(query.dtype)[:, None]
+    dist = torch.cdist(query.reshape(b, ta * q, 3) * keep_z, cloud * keep_z)  # (B, Ta * Q, K)
+    index = dist.reshape(b, ta, q * cloud.shape[1]).argmin(dim=-1) % cloud.shape[1]  # the nearest pair's point
     return torch.gather(cloud, 1, index[..., None].expand(-1, -1, 3))
 
 
