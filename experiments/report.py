@@ -238,7 +238,7 @@ def rho_sweep() -> None:
         cost = doc["guidance"].get("cost", "ee")
         per_wp = doc["guidance"].get("c_ob", "once") == "per_waypoint"
         task = doc["task"]
-        print(f"\n`{name}`: {task}, Q* = {q:g} m, cost {cost}" + (", C_ob per waypoint" if per_wp else "") + ", calibration seeds {doc['seeds'][0]}..{doc['seeds'][-1]}, "
+        print(f"\n`{name}`: {task}, Q* = {q:g} m, cost {cost}" + (", C_ob per waypoint" if per_wp else "") + f", calibration seeds {doc['seeds'][0]}..{doc['seeds'][-1]}, "
               f"obstacles {', '.join(doc['obstacles'])}; best rho {doc['rho']}. Cells: success and collision-free"
               + (" (success / collision-free)" if "rates" in doc else "") + "\n")
         print("| rho (m) | " + " | ".join(m for m in doc["rho"]) + " |\n|---|" + "---|" * len(doc["rho"]))

@@ -223,6 +223,7 @@ GROUPS = {
     "pour_rgb": lambda: variant("pour", "rgb", RGB) + pour_generalisation("pour_rgb"),
     "carried": lambda: [c for t in ("pour", "brush", "tape_to_drawer") for c in carried(t)],
     "per_waypoint": lambda: [c for t in ("pour", "brush", "tape_to_drawer") for c in per_waypoint(t)],
+    "per_waypoint_pour": lambda: per_waypoint("pour"),
     "brush_more": brush_more,
 }
 
