@@ -341,9 +341,29 @@ def latency_table() -> None:
     print("| scheduler | mode | grad | batch | torch | onnx |\n|---|---|---|---|---|---|")
     rows: dict[tuple, dict] = {}
     for r in doc["results"]:
+        if r.get("c_ob", "once") != "once":
+            continue  # the per-waypoint rows have their own table (c_ob_latency)
         rows.setdefault((r["scheduler"], r["steps"], r["mode"], r.get("grad", ""), r["batch"]), {})[r["backend"]] = r["ms_p50"]
     for (s, n, m, g, b), v in rows.items():
         print(f"| {s.upper()}-{n} | {m} | {g} | {b} | {v.get('torch', '-')} | {v.get('onnx', '-')} |")
+
+
+def c_ob_latency() -> None:
+    """One C_ob against each waypoint's own, from one `bench policy` run (clean mode)."""
+    doc = load("bench_policy_c_ob")
+    if not doc:
+        print("Not run (`lan-o3dp bench policy --schedulers ddim --json > docs/results/bench_policy_c_ob.json`).")
+        return
+    print(f"`lan-o3dp bench policy --threads {doc['threads']} --schedulers ddim`, clean mode, p50 ms "
+          f"(per_waypoint / once in brackets):\n")
+    print("| backend | scheduler | grad | batch | once | per_waypoint |\n|---|---|---|---|---|---|")
+    once = {(r["backend"], r["steps"], r.get("grad"), r["batch"]): r["ms_p50"] for r in doc["results"]
+            if r["mode"] == "clean" and r.get("c_ob", "once") == "once"}
+    for r in doc["results"]:
+        if r.get("c_ob") == "per_waypoint":
+            base = once[(r["backend"], r["steps"], r.get("grad"), r["batch"])]
+            print(f"| {r['backend']} | {r['scheduler'].upper()}-{r['steps']} | {r.get('grad')} | {r['batch']} | {base} | "
+                  f"{r['ms_p50']} ({r['ms_p50'] / base:.2f}x) |")
 
 
 def last_step_pairs() -> None:
@@ -383,6 +403,7 @@ SECTIONS = {
     "probe": probe_table,
     "rho_sweep": rho_sweep,
     "latency": latency_table,
+    "c_ob_latency": c_ob_latency,
 }
 
 

@@ -23,6 +23,7 @@ from .config import GuidanceParams, PolicyConfig
 from .controlled import ControlledProblem, evaluate, train_controlled
 from .diffusion import POINTS, STATE, DiffusionPolicyModel
 from .normalizer import LinearNormalizer
+from .guidance import CLOUD_POINTS
 
 SCHEDULES = (("ddpm", 100), ("ddim", 16))
 SHIPPED_CONTROLLED = Path(__file__).resolve().parent / "data" / "controlled"
@@ -69,6 +70,7 @@ def bench_policy(*, preset: str = "default", threads: int = 2, repeats_ddim: int
             STATE: rng.normal(0, 0.1, (1, cfg.n_obs_steps, cfg.state_dim)).astype(np.float32)}
     obs2 = {k: np.concatenate([v, v]) for k, v in obs1.items()}
     c_ob = np.zeros(3, dtype=np.float32)
+    cloud = rng.normal(0, 0.1, (2, CLOUD_POINTS, 3)).astype(np.float32)  # for c_ob = per_waypoint (a full search)
     info = {"preset": preset, "down_dims": list(cfg.down_dims),
             "params": sum(p.numel() for p in model.parameters()), "gflop_per_forward": round(gflop_per_forward(model), 4)}
     results = []
@@ -77,20 +79,25 @@ def bench_policy(*, preset: str = "default", threads: int = 2, repeats_ddim: int
         for kind, steps in [(k, n) for k, n in SCHEDULES if k in schedulers]:
             repeats = repeats_ddim if kind == "ddim" else repeats_ddpm
             for mode, grad in MODES:
-                g = GuidanceParams(mode=mode, grad=grad or "exact", rho=0.01, q_star=1e3, scheduler=kind, steps=steps)
-                for batch in (1, 2):
-                    if batch == 2 and mode != "clean":
-                        continue  # batch 2 = one guided + one unguided member, side by side
-                    obs, guidance = (obs1, g) if batch == 1 else (obs2, [g, None])
-                    p50, p90 = _time(lambda: model.sample(obs, guidance=guidance, c_ob=c_ob, seed=0,
-                                                          denoiser=denoiser), repeats)
-                    row = {"backend": backend, "scheduler": kind, "steps": steps, "mode": mode, "batch": batch,
-                           "ms_p50": round(p50, 2), "ms_p90": round(p90, 2)}
-                    if grad:
-                        row["grad"] = grad
-                        if grad == "exact" and backend != "torch":
-                            row["note"] = "exact gradient runs the torch network"
-                    results.append(row)
+                # clean mode also with each waypoint's own nearest obstacle point (c_ob = per_waypoint)
+                for point in ("once", "per_waypoint") if mode == "clean" else ("once",):
+                    g = GuidanceParams(mode=mode, grad=grad or "exact", rho=0.01, q_star=1e3, scheduler=kind,
+                                       steps=steps, c_ob=point)
+                    for batch in (1, 2):
+                        if batch == 2 and mode != "clean":
+                            continue  # batch 2 = one guided + one unguided member, side by side
+                        obs, guidance = (obs1, g) if batch == 1 else (obs2, [g, None])
+                        p50, p90 = _time(lambda: model.sample(obs, guidance=guidance, c_ob=c_ob, seed=0, denoiser=denoiser,
+                                                              obstacle_cloud=cloud[:batch]), repeats)
+                        row = {"backend": backend, "scheduler": kind, "steps": steps, "mode": mode, "batch": batch,
+                               "ms_p50": round(p50, 2), "ms_p90": round(p90, 2)}
+                        if grad:
+                            row["grad"] = grad
+                            if grad == "exact" and backend != "torch":
+                                row["note"] = "exact gradient runs the torch network"
+                        if point != "once":
+                            row["c_ob"] = point
+                        results.append(row)
     return {"threads": threads, "model": info, "results": results}
 
 

@@ -31,7 +31,8 @@ def _bench_policy(args: argparse.Namespace) -> int:
     lines = [f"{doc['model']} threads={doc['threads']}"]
     for r in doc["results"]:
         lines.append(f"{r['backend']:6s} {r['scheduler']}-{r['steps']:<4d} {r['mode']:6s} {r.get('grad', ''):6s} "
-                     f"B={r['batch']}  p50 {r['ms_p50']:8.2f} ms  p90 {r['ms_p90']:8.2f} ms")
+                     f"B={r['batch']}  p50 {r['ms_p50']:8.2f} ms  p90 {r['ms_p90']:8.2f} ms"
+                     + ("  C_ob per waypoint" if r.get("c_ob") == "per_waypoint" else ""))
     emit(args, doc, "\n".join(lines))
     return 0
 

@@ -21,11 +21,13 @@ def test_bench_policy_json_has_every_row_for_torch() -> None:
     assert out.returncode == 0, out.stderr
     doc = json.loads(out.stdout)
     assert doc["threads"] == 1 and doc["model"]["params"] > 0 and doc["model"]["gflop_per_forward"] > 0
-    rows = {(r["scheduler"], r["steps"], r["mode"], r.get("grad"), r["batch"]) for r in doc["results"]}
+    rows = {(r["scheduler"], r["steps"], r["mode"], r.get("grad"), r["batch"], r.get("c_ob", "once"))
+            for r in doc["results"]}
     for sched, steps in (("ddim", 16),):
-        assert {(sched, steps, "none", None, 1), (sched, steps, "noisy", None, 1),
-                (sched, steps, "clean", "exact", 1), (sched, steps, "clean", "cheap", 1),
-                (sched, steps, "clean", "cheap", 2)} <= rows
+        assert {(sched, steps, "none", None, 1, "once"), (sched, steps, "noisy", None, 1, "once"),
+                (sched, steps, "clean", "exact", 1, "once"), (sched, steps, "clean", "cheap", 1, "once"),
+                (sched, steps, "clean", "cheap", 2, "once"), (sched, steps, "clean", "cheap", 2, "per_waypoint"),
+                (sched, steps, "clean", "exact", 1, "per_waypoint")} <= rows
     assert all(r["ms_p90"] >= r["ms_p50"] > 0 for r in doc["results"])
 
 
