@@ -113,7 +113,12 @@ def nearest_obstacle_points(
     b, ta, q = query.shape[:3]
     keep_z = torch.ones(b, 1, 3, dtype=query.dtype)
     keep_z[:, :, 2] = (~xy_only).to(query.dtype)[:, None]
-    dist = torch.cdist(query.reshape(b, ta * q, 3) * keep_z, cloud * keep_z)  # (B, Ta * Q, K)
+    query, scaled = query.reshape(b, ta * q, 3) * keep_z, cloud * keep_z
+    if q == 1:  # the end effector alone: small enough for plain broadcasting, which stays on one
+        # thread (cdist's threads contend with ONNX Runtime's spinning pool: 1.8x the inference)
+        dist = ((query[:, :, None, :] - scaled[:, None, :, :]) ** 2).sum(dim=-1)  # (B, Ta, K), squared
+    else:
+        dist = torch.cdist(query, scaled)  # (B, Ta * Q, K)
     index = dist.reshape(b, ta, q * cloud.shape[1]).argmin(dim=-1) % cloud.shape[1]  # the nearest pair's point
     return torch.gather(cloud, 1, index[..., None].expand(-1, -1, 3))
 
