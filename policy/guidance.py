@@ -115,7 +115,7 @@ def nearest_obstacle_points(
     keep_z[:, :, 2] = (~xy_only).to(query.dtype)[:, None]
     query, scaled = query.reshape(b, ta * q, 3) * keep_z, cloud * keep_z
     if q == 1:  # the end effector alone: small enough for plain broadcasting, which stays on one
-        # thread (cdist's threads contend with ONNX Runtime's spinning pool: 1.8x the inference)
+        # thread (cdist's threads contend with ONNX Runtime's spinning pool: up to 2.3x the inference)
         dist = ((query[:, :, None, :] - scaled[:, None, :, :]) ** 2).sum(dim=-1)  # (B, Ta, K), squared
     else:
         dist = torch.cdist(query, scaled)  # (B, Ta * Q, K)
