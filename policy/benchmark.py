@@ -22,8 +22,8 @@ from .backends import BACKENDS, make_denoiser
 from .config import GuidanceParams, PolicyConfig
 from .controlled import ControlledProblem, evaluate, train_controlled
 from .diffusion import POINTS, STATE, DiffusionPolicyModel
-from .normalizer import LinearNormalizer
 from .guidance import CLOUD_POINTS
+from .normalizer import LinearNormalizer
 
 SCHEDULES = (("ddpm", 100), ("ddim", 16))
 SHIPPED_CONTROLLED = Path(__file__).resolve().parent / "data" / "controlled"

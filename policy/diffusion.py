@@ -304,22 +304,27 @@ class DiffusionPolicyModel(nn.Module):
             # 3. scheduler step (each member's z from its own generator)
             with torch.no_grad():
                 a_prev = scheduler.step(out.detach(), t, a_k.detach(), generator=gens).prev_sample
+            # what the cost measures on the clean estimate, once for the gradient and the history:
+            # the held points' world offsets and each waypoint's C_ob
+            on_clean = None
+            if c_ob_t is not None and (return_history or bool((guided & is_clean).any())):
+                body = None if held is None else body_offsets(x0_world[..., 3:9], held)
+                on_clean = (body, _c_ob_on(x0_world[..., :3], c_ob_t, cloud, per_wp, xy_only, body))
             # 4. guidance
             if any_guided:
                 g = self._guidance_gradient(
                     a_k, x0, x0_world, a_in if need_graph else None, t, c_ob_t, q_star, xy_only,
-                    guided & is_noisy, guided & is_clean & ~exact, guided & exact, held, cloud, per_wp,
+                    guided & is_noisy, guided & is_clean & ~exact, guided & exact, held, cloud, per_wp, on_clean,
                 )
                 g = clip_per_waypoint(g, clip) * (rho * guided.to(g.dtype))[:, None, None]
                 a_prev = a_prev - g / s  # a world displacement of -rho * g per waypoint
             if return_history:
                 hist_ak.append(norm.unnormalize(a_k.detach()).numpy())
                 hist_a0.append(x0_world.numpy())
-                if c_ob_t is None:
+                if on_clean is None:
                     hist_cost.append(np.full(b, np.nan))
                 else:
-                    body = None if held is None else body_offsets(x0_world[..., 3:9], held)
-                    c = _c_ob_on(x0_world[..., :3], c_ob_t, cloud, per_wp, xy_only, body)
+                    body, c = on_clean
                     hist_cost.append(hinge_cost(x0_world[..., :3], c, q_star, xy_only, body).numpy())
                 hist_guided.append(guided.numpy())
             a_k = a_prev.detach()
@@ -354,6 +359,7 @@ class DiffusionPolicyModel(nn.Module):
         held: torch.Tensor | None = None,
         cloud: torch.Tensor | None = None,
         per_wp: torch.Tensor | None = None,
+        on_clean: tuple[torch.Tensor | None, torch.Tensor] | None = None,
     ) -> torch.Tensor:
         """``grad_{A_k} D`` in world units, ``(B, Ta, Da)``, for the members flagged in each mode.
 
@@ -363,7 +369,8 @@ class DiffusionPolicyModel(nn.Module):
         ``held (B, J, 3)``: carried points (end-effector frame), turned by each waypoint's own
         rotation on the trajectory the cost is measured on. ``cloud (B, K, 3)``: obstacle points
         for the members flagged ``per_wp``, whose waypoints each take their nearest one as ``C_ob``
-        on that same trajectory.
+        on that same trajectory. ``on_clean``: the held offsets and ``C_ob`` already found on
+        ``A_0|k`` (needed when a clean member is flagged).
         """
         norm = self.action_normalizer
         s = norm.half_range
@@ -375,8 +382,7 @@ class DiffusionPolicyModel(nn.Module):
             g_noisy = hinge_cost_grad(a_world[..., :3], c, q_star, xy_only, body)
             g[..., :3] = torch.where(noisy[:, None, None], g_noisy, g[..., :3])
         if bool((cheap | exact).any()):
-            body = None if held is None else body_offsets(x0_world[..., 3:9], held)
-            c = _c_ob_on(x0_world[..., :3], c_ob, cloud, per_wp, xy_only, body)
+            body, c = on_clean
             g_clean = hinge_cost_grad(x0_world[..., :3], c, q_star, xy_only, body)
             if bool(cheap.any()):
                 factor = 1.0

@@ -26,6 +26,7 @@ from typing import Any, Callable
 import numpy as np
 
 from policy import GUIDANCE_MODES, GuidanceParams
+from policy.config import C_OB_KINDS, COST_KINDS
 from studio.rollout import collisions_text
 from studio.state import SIDE_LABELS, SPEEDS
 
@@ -147,9 +148,9 @@ class _ClientPanel:
             c["g_clip"] = gui.add_number("clip (0 = none)", float(g.clip or 0.0), min=0.0, step=0.01)
             c["g_window"] = gui.add_number("window (0 = all)", int(g.window or 0), min=0, step=1)
             c["g_last_step"] = gui.add_checkbox("guide last step", g.last_step)
-            c["g_cost"] = gui.add_dropdown("cost from", ("ee", "carried"), initial_value=g.cost,
+            c["g_cost"] = gui.add_dropdown("cost from", COST_KINDS, initial_value=g.cost,
                                            hint="ee: the gripper's waypoints (paper); carried: also the held object's points")
-            c["g_c_ob"] = gui.add_dropdown("C_ob", ("once", "per_waypoint"), initial_value=g.c_ob,
+            c["g_c_ob"] = gui.add_dropdown("C_ob", C_OB_KINDS, initial_value=g.c_ob,
                                            hint="once: one obstacle point per inference (paper); "
                                                 "per_waypoint: each waypoint's nearest obstacle point")
             c["g_compare"] = gui.add_dropdown("right side", ("unguided", "noisy", "clean"), initial_value="unguided",
