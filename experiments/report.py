@@ -366,6 +366,26 @@ def c_ob_latency() -> None:
                   f"{r['ms_p50']} ({r['ms_p50'] / base:.2f}x) |")
 
 
+def spinning_latency() -> None:
+    """ONNX Runtime's thread spinning off against on, each cost and C_ob, from one `bench policy` run."""
+    doc = load("bench_policy_spinning")
+    if not doc:
+        print("Not run (`lan-o3dp bench policy --schedulers ddim --onnx-spinning off,on --json "
+              "> docs/results/bench_policy_spinning.json`).")
+        return
+    print(f"`lan-o3dp bench policy --threads {doc['threads']} --schedulers ddim --onnx-spinning off,on`, p50 ms "
+          f"(spinning on / off in brackets):\n")
+    print("| mode | grad | cost | C_ob | batch | torch | onnx, spinning off | onnx, spinning on |\n|---|---|---|---|---|---|---|---|")
+    cells: dict[tuple, dict] = {}
+    for r in doc["results"]:
+        key = (r["mode"], r.get("grad", ""), r.get("cost", "ee"), r.get("c_ob", "once"), r["batch"])
+        column = r["backend"] if r["backend"] == "torch" else ("on" if r.get("spinning") else "off")
+        cells.setdefault(key, {})[column] = r["ms_p50"]
+    for (mode, grad, cost, point, batch), v in cells.items():
+        on = f"{v['on']} ({v['on'] / v['off']:.2f}x)" if "on" in v and "off" in v else v.get("on", "-")
+        print(f"| {mode} | {grad} | {cost} | {point} | {batch} | {v.get('torch', '-')} | {v.get('off', '-')} | {on} |")
+
+
 def last_step_pairs() -> None:
     pairs = []
     for prefix, tasks, obstacles in (("", ("brush", "tape_to_drawer"), ("bottle", "kettle")), ("q020_", ("pour",), ("bottle", "kettle"))):
@@ -404,6 +424,7 @@ SECTIONS = {
     "rho_sweep": rho_sweep,
     "latency": latency_table,
     "c_ob_latency": c_ob_latency,
+    "spinning_latency": spinning_latency,
 }
 
 

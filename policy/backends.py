@@ -21,9 +21,15 @@ BACKENDS = ("torch", "onnx")
 
 
 class OnnxDenoiser:
-    """The model's U-Net exported to ONNX and run by ONNX Runtime on the CPU."""
+    """The model's U-Net exported to ONNX and run by ONNX Runtime on the CPU.
 
-    def __init__(self, model: DiffusionPolicyModel, *, threads: int | None = None) -> None:
+    ``spinning``: whether ONNX Runtime's intra-op threads busy-wait for work after each run
+    (its default) instead of sleeping. Off by default here: between two denoiser calls the
+    sampler runs torch (the scheduler step, the cost and its nearest-point search), and
+    spinning threads take the cores that torch's own threads need (docs/results.md, latency).
+    """
+
+    def __init__(self, model: DiffusionPolicyModel, *, threads: int | None = None, spinning: bool = False) -> None:
         import onnxruntime as ort
 
         cfg = model.config
@@ -46,6 +52,8 @@ class OnnxDenoiser:
         if threads is not None:
             options.intra_op_num_threads = threads
             options.inter_op_num_threads = 1
+        options.add_session_config_entry("session.intra_op.allow_spinning", "1" if spinning else "0")
+        self.spinning = spinning
         self.session = ort.InferenceSession(buffer.getvalue(), options, providers=["CPUExecutionProvider"])
 
     def __call__(self, sample: torch.Tensor, timestep: torch.Tensor, global_cond: torch.Tensor) -> torch.Tensor:
@@ -61,10 +69,12 @@ class OnnxDenoiser:
         return torch.from_numpy(out)
 
 
-def make_denoiser(model: DiffusionPolicyModel, backend: str, *, threads: int | None = None) -> OnnxDenoiser | None:
-    """The denoiser for ``backend`` (None means the model's own torch U-Net)."""
+def make_denoiser(model: DiffusionPolicyModel, backend: str, *, threads: int | None = None,
+                  spinning: bool = False) -> OnnxDenoiser | None:
+    """The denoiser for ``backend`` (None means the model's own torch U-Net; ``spinning``: see
+    :class:`OnnxDenoiser`)."""
     if backend == "torch":
         return None
     if backend == "onnx":
-        return OnnxDenoiser(model, threads=threads)
+        return OnnxDenoiser(model, threads=threads, spinning=spinning)
     raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")

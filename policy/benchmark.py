@@ -1,7 +1,7 @@
 """Benchmarks of the policy: inference latency per backend and mode, and the guidance problem.
 
 - :func:`bench_policy`: one closed-loop inference (encoder + K denoising steps) at batch 1
-  and 2 on the default preset, per backend, scheduler and guidance mode. ``Q*`` is set
+  and 2 on the default preset, per backend, scheduler, guidance mode, cost and ``c_ob``. ``Q*`` is set
   far beyond the trajectory's size, so the hinge is active at every step and every
   waypoint (guidance never looks free by accident).
 - :func:`bench_guidance`: the controlled problem of :mod:`policy.controlled` as a table,
@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from .backends import BACKENDS, make_denoiser
-from .config import GuidanceParams, PolicyConfig
+from .config import C_OB_KINDS, COST_KINDS, GuidanceParams, PolicyConfig
 from .controlled import ControlledProblem, evaluate, train_controlled
 from .diffusion import POINTS, STATE, DiffusionPolicyModel
 from .guidance import CLOUD_POINTS
@@ -59,9 +59,23 @@ def _time(fn: Callable[[], Any], repeats: int) -> tuple[float, float]:
     return float(np.percentile(times, 50)), float(np.percentile(times, 90))
 
 
+def _held_offsets(batch: int, n: int = 64) -> np.ndarray:
+    """``(batch, n, 3)`` points of a held bottle-sized object below the gripper (end-effector
+    frame): a cylinder of radius 3 cm from 2 to 20 cm along the gripper's axis."""
+    rng = np.random.default_rng(1)
+    angle, depth = rng.uniform(0, 2 * np.pi, n), rng.uniform(0.02, 0.20, n)
+    pts = np.stack([0.03 * np.cos(angle), 0.03 * np.sin(angle), depth], axis=-1).astype(np.float32)
+    return np.repeat(pts[None], batch, axis=0)
+
+
 def bench_policy(*, preset: str = "default", threads: int = 2, repeats_ddim: int = 20, repeats_ddpm: int = 5,
-                 backends: tuple[str, ...] = BACKENDS, schedulers: tuple[str, ...] = ("ddpm", "ddim")) -> dict[str, Any]:
-    """Latency of one inference: ``{"threads", "model": {...}, "results": [rows]}`` (ms)."""
+                 backends: tuple[str, ...] = BACKENDS, schedulers: tuple[str, ...] = ("ddpm", "ddim"),
+                 spinning: tuple[bool, ...] = (False,)) -> dict[str, Any]:
+    """Latency of one inference: ``{"threads", "model": {...}, "results": [rows]}`` (ms).
+
+    Clean-mode rows come with each cost (``ee``; ``carried``, 64 held points) and each ``c_ob``
+    (``once``; ``per_waypoint``, a full obstacle cloud). ``spinning``: ONNX Runtime's thread
+    spinning settings to time (one set of onnx rows each, marked ``"spinning"``)."""
     torch.set_num_threads(threads)
     model = _untrained_model(preset)
     cfg = model.config
@@ -71,32 +85,39 @@ def bench_policy(*, preset: str = "default", threads: int = 2, repeats_ddim: int
     obs2 = {k: np.concatenate([v, v]) for k, v in obs1.items()}
     c_ob = np.zeros(3, dtype=np.float32)
     cloud = rng.normal(0, 0.1, (2, CLOUD_POINTS, 3)).astype(np.float32)  # for c_ob = per_waypoint (a full search)
+    held = _held_offsets(2)
     info = {"preset": preset, "down_dims": list(cfg.down_dims),
             "params": sum(p.numel() for p in model.parameters()), "gflop_per_forward": round(gflop_per_forward(model), 4)}
+    variants = [(b, None) for b in backends if b != "onnx"] + [("onnx", spin) for spin in spinning if "onnx" in backends]
     results = []
-    for backend in backends:
-        denoiser = make_denoiser(model, backend, threads=threads)
+    for backend, spin in variants:
+        denoiser = make_denoiser(model, backend, threads=threads, spinning=bool(spin))
         for kind, steps in [(k, n) for k, n in SCHEDULES if k in schedulers]:
             repeats = repeats_ddim if kind == "ddim" else repeats_ddpm
             for mode, grad in MODES:
-                # clean mode also with each waypoint's own nearest obstacle point (c_ob = per_waypoint)
-                for point in ("once", "per_waypoint") if mode == "clean" else ("once",):
+                # clean mode also with the held object's points and with each waypoint's own C_ob
+                shapes = [(c, p) for c in COST_KINDS for p in C_OB_KINDS] if mode == "clean" else [("ee", "once")]
+                for cost, point in shapes:
                     g = GuidanceParams(mode=mode, grad=grad or "exact", rho=0.01, q_star=1e3, scheduler=kind,
-                                       steps=steps, c_ob=point)
+                                       steps=steps, cost=cost, c_ob=point)
                     for batch in (1, 2):
                         if batch == 2 and mode != "clean":
                             continue  # batch 2 = one guided + one unguided member, side by side
                         obs, guidance = (obs1, g) if batch == 1 else (obs2, [g, None])
                         p50, p90 = _time(lambda: model.sample(obs, guidance=guidance, c_ob=c_ob, seed=0, denoiser=denoiser,
-                                                              obstacle_cloud=cloud[:batch]), repeats)
+                                                              carried=held[:batch], obstacle_cloud=cloud[:batch]), repeats)
                         row = {"backend": backend, "scheduler": kind, "steps": steps, "mode": mode, "batch": batch,
                                "ms_p50": round(p50, 2), "ms_p90": round(p90, 2)}
                         if grad:
                             row["grad"] = grad
                             if grad == "exact" and backend != "torch":
                                 row["note"] = "exact gradient runs the torch network"
+                        if cost != "ee":
+                            row["cost"] = cost
                         if point != "once":
                             row["c_ob"] = point
+                        if spin is not None:
+                            row["spinning"] = spin
                         results.append(row)
     return {"threads": threads, "model": info, "results": results}
 

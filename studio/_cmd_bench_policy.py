@@ -26,13 +26,19 @@ def _bench_policy(args: argparse.Namespace) -> int:
     schedulers = tuple(args.schedulers.split(","))
     if not schedulers or any(k not in ("ddpm", "ddim") for k in schedulers):
         raise CliError(f"--schedulers must be a comma-separated subset of ddpm,ddim, got {args.schedulers!r}")
+    settings = args.onnx_spinning.split(",")
+    if not settings or any(v not in ("on", "off") for v in settings) or len(set(settings)) != len(settings):
+        raise CliError(f"--onnx-spinning must be off, on, or both (off,on), got {args.onnx_spinning!r}")
     doc = bench_policy(preset=args.preset, threads=args.threads, repeats_ddim=args.repeats,
-                       repeats_ddpm=max(1, args.repeats // 4), backends=backends, schedulers=schedulers)
+                       repeats_ddpm=max(1, args.repeats // 4), backends=backends, schedulers=schedulers,
+                       spinning=tuple(v == "on" for v in settings))
     lines = [f"{doc['model']} threads={doc['threads']}"]
     for r in doc["results"]:
         lines.append(f"{r['backend']:6s} {r['scheduler']}-{r['steps']:<4d} {r['mode']:6s} {r.get('grad', ''):6s} "
                      f"B={r['batch']}  p50 {r['ms_p50']:8.2f} ms  p90 {r['ms_p90']:8.2f} ms"
-                     + ("  C_ob per waypoint" if r.get("c_ob") == "per_waypoint" else ""))
+                     + ("  carried" if r.get("cost") == "carried" else "")
+                     + ("  C_ob per waypoint" if r.get("c_ob") == "per_waypoint" else "")
+                     + (f"  spinning {'on' if r['spinning'] else 'off'}" if "spinning" in r else ""))
     emit(args, doc, "\n".join(lines))
     return 0
 
@@ -68,6 +74,8 @@ def register(commands: Any, bench: Any) -> None:
     p.add_argument("--repeats", type=int, default=20, help="timed repeats per DDIM row (DDPM rows: a quarter)")
     p.add_argument("--backends", default="", help="comma-separated subset of torch,onnx (default: all)")
     p.add_argument("--schedulers", default="ddpm,ddim", help="rows for DDPM-100 and/or DDIM-16 (default: both)")
+    p.add_argument("--onnx-spinning", default="off",
+                   help="ONNX Runtime's thread spinning for the onnx rows: off (the default backend's), on, or off,on")
     add_json_flag(p)
     p.set_defaults(handler=_bench_policy)
 

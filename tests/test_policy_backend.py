@@ -51,3 +51,13 @@ def test_onnx_backend_gives_the_same_samples(model_and_backend, mode, grad, sche
 def test_unknown_backend_is_refused(model_and_backend) -> None:
     with pytest.raises(ValueError, match="backend must be one of"):
         make_denoiser(model_and_backend[0], "tensorrt")
+
+
+def test_spinning_is_a_session_setting_that_leaves_the_samples_alone(model_and_backend) -> None:
+    model, quiet = model_and_backend
+    spinning = make_denoiser(model, "onnx", threads=1, spinning=True)
+    entry = "session.intra_op.allow_spinning"
+    assert quiet.session.get_session_options().get_session_config_entry(entry) == "0"  # the default
+    assert spinning.session.get_session_options().get_session_config_entry(entry) == "1"
+    x, t, cond = torch.randn(2, 16, 10), torch.tensor([3, 70]), torch.randn(2, model.config.global_cond_dim)
+    assert torch.allclose(quiet(x, t, cond), spinning(x, t, cond), atol=1e-6)
