@@ -273,6 +273,52 @@ def rho_sweep() -> None:
     plt.close(fig)
 
 
+def q_sweep() -> None:
+    """Rates against Q* at each task's one rho: run.py's q_sweep group and the calibrations at
+    0.10 m (and pour's at 0.20 m), whose grids hold that rho."""
+    rows: dict[tuple[str, str, float], dict[float, dict]] = {}  # (task, mode, rho) -> Q* -> rates
+    for task in ("pour", "brush", "tape_to_drawer"):
+        names = [f"{task}_calibrate"] + [f"{task}_calibrate_q{q:03d}" for q in (5, 15, 20, 30)]
+        sweep = [load(n) for n in names[1:]]
+        rhos = {d["grid"][0] for d in sweep if d and d["guidance"].get("cost", "ee") == "ee"}
+        if len(rhos) != 1:
+            continue  # not run for this task
+        rho = rhos.pop()
+        for doc in [load(n) for n in names]:
+            if not doc or doc["guidance"].get("cost", "ee") != "ee" or rho not in doc["grid"]:
+                continue
+            for m in doc["rho"]:
+                key = f"{m}@{rho:g}"
+                rows.setdefault((task, m, rho), {})[doc["guidance"].get("q_star", 0.1)] = {
+                    **doc["rates"][key], "success_and_collision_free": doc["score"][key]}
+    if not rows:
+        print("Not run (`python experiments/run.py q_sweep`).")
+        return
+    qs = sorted({q for v in rows.values() for q in v})
+    print("Cells: success and collision-free (success / collision-free), calibration seeds 500-503.\n")
+    print("| task | mode | rho (m) | " + " | ".join(f"Q* = {q:g} m" for q in qs) + " |\n|---|---|---|" + "---|" * len(qs))
+    for (task, m, rho), v in rows.items():
+        cells = [f"{pct(v[q]['success_and_collision_free'])} ({pct(v[q]['success'])} / {pct(v[q]['collision_free'])})"
+                 if q in v else "-" for q in qs]
+        print(f"| {task} | {m} | {rho:g} | " + " | ".join(cells) + " |")
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4), sharey=True)
+    colours = plt.get_cmap("tab10").colors
+    for k, ((task, m, rho), v) in enumerate(rows.items()):
+        grid = sorted(v)
+        for ax, key in zip(axes, ("collision_free", "success_and_collision_free")):
+            ax.plot(grid, [v[q][key] for q in grid], marker="o", color=colours[k % len(colours)],
+                    linestyle="-" if m == "clean" else "--", label=f"{task} {m}, rho={rho:g}")
+    for ax, title in zip(axes, ("collision-free", "successful and collision-free")):
+        ax.set_xlabel("Q* (m)")
+        ax.set_title(title, fontsize=9)
+        ax.set_ylim(0, 1.05)
+    axes[1].legend(fontsize=7, loc="center left", bbox_to_anchor=(1.02, 0.5))
+    fig.suptitle("Q* sweep on calibration seeds (one rho per task)", fontsize=9)
+    fig.tight_layout()
+    save(fig, "q_sweep.png")
+    plt.close(fig)
+
+
 def brush_more_table() -> None:
     """The two costs on brush's 20 further evaluation scenes (seeds 10-29), and with seeds 0-9 added."""
     print("| obstacle | cost | rho (m) | scenes | unguided: success and collision-free | clean: success | clean: collision-free | "
@@ -422,6 +468,7 @@ SECTIONS = {
     "last_step": last_step_pairs,
     "probe": probe_table,
     "rho_sweep": rho_sweep,
+    "q_sweep": q_sweep,
     "latency": latency_table,
     "c_ob_latency": c_ob_latency,
     "spinning_latency": spinning_latency,

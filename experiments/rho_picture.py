@@ -1,8 +1,11 @@
 """The paper's Figure 8 in our workcell: executed end-effector paths over one scene for
-several rho (clean guidance), top and side views, the obstacle's bounding box drawn.
+several rho (clean guidance), or for several Q* at one rho, top and side views, the
+obstacle's bounding box drawn.
 
     python experiments/rho_picture.py --task pour --obstacle bottle --seed 0 \
         --rhos 0,0.003,0.01,0.03,0.1 --out docs/results/rho_paths_pour_bottle.png
+    python experiments/rho_picture.py --task pour --obstacle bottle --seed 0 \
+        --rhos 0.03 --q-stars 0,0.05,0.1,0.2 --out docs/results/q_paths_pour_bottle.png
 
 Every rho is one side of the same batched closed loop: same scene, same noise.
 """
@@ -28,7 +31,8 @@ def main() -> None:
     ap.add_argument("--obstacle", default="bottle")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--rhos", default="0,0.003,0.01,0.03,0.1")
-    ap.add_argument("--q-star", type=float, default=None)
+    ap.add_argument("--q-star", type=float, default=None, help="one Q* for every rho (default: the checkpoint's)")
+    ap.add_argument("--q-stars", default=None, help="several Q* at the one rho of --rhos instead (0: unguided)")
     ap.add_argument("--out", required=True)
     args = ap.parse_args()
 
@@ -43,9 +47,21 @@ def main() -> None:
     ckpt = args.checkpoint or str(default_checkpoint(args.task))
     model = load_model(ckpt)
     rhos = [float(r) for r in args.rhos.split(",")]
-    extra = {"q_star": args.q_star} if args.q_star is not None else {}
-    params = [model.config.guidance.replace(mode="clean" if r > 0 else "none", rho=r, **extra) for r in rhos]
-    envs = [Env(args.task, **env_options(model.config)) for _ in rhos]
+    base = model.config.guidance
+    if args.q_stars is not None:  # one rho, several Q*
+        if len(rhos) != 1 or rhos[0] <= 0 or args.q_star is not None:
+            ap.error("--q-stars takes one positive rho in --rhos, and no --q-star")
+        sides = [(f"Q*={q:g}" if q > 0 else "unguided", base.replace(mode="clean" if q > 0 else "none", rho=rhos[0],
+                                                                      q_star=q if q > 0 else base.q_star))
+                 for q in (float(v) for v in args.q_stars.split(","))]
+        varied = f"Q*, rho={rhos[0]:g}"
+    else:
+        extra = {"q_star": args.q_star} if args.q_star is not None else {}
+        sides = [(f"rho={r:g}" if r > 0 else "unguided", base.replace(mode="clean" if r > 0 else "none", rho=r, **extra))
+                 for r in rhos]
+        varied = "rho" + (f", Q*={args.q_star:g}" if args.q_star is not None else "")
+    params = [g for _, g in sides]
+    envs = [Env(args.task, **env_options(model.config)) for _ in sides]
     loop = ClosedLoop(model, envs, guidance=params, record_history=False)
     loop.reset(args.seed, obstacles=[ObstacleRequest.parse(args.obstacle)], noise_seed=args.seed)
     env = envs[0]
@@ -56,9 +72,8 @@ def main() -> None:
     fig, (top, side) = plt.subplots(1, 2, figsize=(10, 4))
     for ax, (i, j), name in ((top, (0, 1), "top view (x, y)"), (side, (0, 2), "side view (x, z)")):
         ax.add_patch(plt.Rectangle((lo[i], lo[j]), hi[i] - lo[i], hi[j] - lo[j], color="0.6", alpha=0.5, label=args.obstacle))
-        for r, s, f in zip(rhos, loop.sides, figures):
+        for (tag, _), s, f in zip(sides, loop.sides, figures):
             trail = np.asarray(s.trail)
-            tag = "unguided" if r == 0 else f"rho={r:g}"
             outcome = ("success" if f.success else "fail") + (", collision" if f.collisions else "")
             ax.plot(trail[:, i], trail[:, j], lw=1.5, label=f"{tag} ({outcome})")
         ax.set_title(name)
@@ -66,14 +81,15 @@ def main() -> None:
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)" if j == 1 else "z (m)")
     top.legend(fontsize=7, loc="best")
-    fig.suptitle(f"{args.task}, seed {args.seed}: clean guidance, executed end-effector paths")
+    fig.suptitle(f"{args.task}, seed {args.seed}: clean guidance over {varied}, executed end-effector paths")
     fig.tight_layout()
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.out, dpi=110)
     record = {"task": args.task, "checkpoint": ckpt, "obstacle": args.obstacle, "seed": args.seed,
-              "sides": [{"rho": r, "success": bool(f.success), "collision_steps": f.collisions,
+              "sides": [{"mode": g.mode, "rho": g.rho, "q_star": g.q_star, "success": bool(f.success),
+                         "collision_steps": f.collisions,
                          "min_clearance": None if not np.isfinite(f.min_clearance) else round(float(f.min_clearance), 4)}
-                        for r, f in zip(rhos, figures)]}
+                        for (_, g), f in zip(sides, figures)]}
     Path(args.out).with_suffix(".json").write_text(json.dumps(record, indent=2))
     print(json.dumps(record))
     for e in envs:

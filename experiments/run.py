@@ -158,6 +158,29 @@ def rho_wide() -> list[tuple[str, str]]:
                                     f"--episodes 4 --rhos 0.3,0.5,1 --json") for t in ("brush", "tape_to_drawer")]
 
 
+Q_SWEEP = (0.05, 0.15, 0.2, 0.3)  # with each task's own calibration at 0.10 m, the Q* sweep's points
+
+
+def q_sweep() -> list[tuple[str, str]]:
+    """Collision-free rate against Q* (the paper's Figure 8 for Q*): each task's calibration
+    command again, on the same seeds and obstacles, at one rho (the clean mode's calibrated
+    rho of the task, read from its calibration at Q* = 0.10 m) and another Q*. Not written into
+    the checkpoint. Pour's Q* = 0.20 m is pour_calibrate_q020, whose grid holds that rho."""
+    cmds = []
+    for t in ("pour", "brush", "tape_to_drawer"):
+        calib = OUT / f"{t}_calibrate.json"
+        if not calib.exists():
+            continue  # the task group's calibration comes first (so --list shows these only after it ran)
+        rho = json.loads(calib.read_text())["rho"]["clean"]
+        for q in Q_SWEEP:
+            if t == "pour" and q == 0.2:
+                continue
+            cmds.append((f"{t}_calibrate_q{round(q * 100):03d}",
+                         f"eval calibrate --task {t} --checkpoint {ckpt(t)} --obstacles {','.join(TASK_OBSTACLES[t])} "
+                         f"--episodes 4 --rhos {rho:g} --q-star {q:g} --json"))
+    return cmds
+
+
 def last_step() -> list[tuple[str, str]]:
     """The last-step ablation where guidance measurably acts at the calibrated rho (brush and
     tape_to_drawer, Q* = 0.10 m): the same commands as the task groups', with --no-last-step."""
@@ -214,6 +237,7 @@ GROUPS = {
     "train_shipped": lambda: [shipped_train(t) for t in ("brush", "tape_to_drawer", "bottle_upright")],
     "last_step": last_step,
     "rho_wide": rho_wide,
+    "q_sweep": q_sweep,
     "matched_pour": lambda: matched("pour"),
     "matched_brush": lambda: matched("brush"),
     "scene_baseline": scene_baseline,
