@@ -4,6 +4,9 @@ PY      := .venv/bin/python
 PIP     := .venv/bin/pip
 STAMP   := .venv/.installed
 APT_PKGS := libusb-1.0-0 chromium
+# Where torch comes from: pip's own index by default (this project's machines serve the CPU
+# wheel there); on plain PyPI under Linux give https://download.pytorch.org/whl/cpu.
+TORCH_INDEX ?=
 
 .PHONY: setup test studio bench clean
 
@@ -17,7 +20,7 @@ $(STAMP): pyproject.toml
 	fi
 	@[ -x $(PY) ] || python3 -m venv .venv
 	# torch first: an open range would pick a 5.5 GB CUDA build in a fresh venv.
-	$(PIP) install -q torch==2.13.0
+	$(PIP) install -q torch==2.13.0 $(if $(TORCH_INDEX),--index-url $(TORCH_INDEX))
 	$(PIP) install -q -e '.[dev]'
 	@touch $(STAMP)
 

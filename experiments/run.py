@@ -6,7 +6,8 @@
 A group may train a run first (`train ...`, its summary to docs/results/train_<run>.json). Each
 command writes its JSON document to docs/results/<name>.json (stderr to
 runs/experiments/<name>.err); a finished file is never re-run, so an interrupted group
-resumes where it stopped. The commands are the record: docs/results.md quotes them.
+resumes where it stopped. Commands that use a calibration's rho join the group once that
+calibration has run, within the same invocation. The commands are the record: docs/results.md quotes them.
 """
 
 from __future__ import annotations
@@ -269,10 +270,14 @@ def main() -> int:
     for g in args.groups:
         if g not in GROUPS:
             sys.exit(f"unknown group {g!r}; groups: {', '.join(GROUPS)}")
-        for name, cmd in GROUPS[g]():
+        tried: set[str] = set()
+        while True:  # the list again after every command: a calibration adds the commands that use its rho
+            pending = [(n, c) for n, c in GROUPS[g]() if n not in tried and not (OUT / f"{n}.json").exists()]
+            if not pending:
+                break
+            name, cmd = pending[0]
+            tried.add(name)
             target = OUT / f"{name}.json"
-            if target.exists():
-                continue
             full = [CLI, *shlex.split(cmd)] + (["--workers", str(args.workers)] if cmd.startswith("eval") else [])
             t0 = time.time()
             with (LOGS / f"{name}.err").open("w") as err:
