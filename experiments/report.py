@@ -278,18 +278,19 @@ def q_sweep() -> None:
     0.10 m (and pour's at 0.20 m), whose grids hold that rho."""
     rows: dict[tuple[str, str, float], dict[float, dict]] = {}  # (task, mode, rho) -> Q* -> rates
     for task in ("pour", "brush", "tape_to_drawer"):
-        names = [f"{task}_calibrate"] + [f"{task}_calibrate_q{q:03d}" for q in (5, 15, 20, 30)]
-        sweep = [load(n) for n in names[1:]]
-        rhos = {d["grid"][0] for d in sweep if d and d["guidance"].get("cost", "ee") == "ee"}
-        if len(rhos) != 1:
-            continue  # not run for this task
-        rho = rhos.pop()
-        for doc in [load(n) for n in names]:
-            if not doc or doc["guidance"].get("cost", "ee") != "ee" or rho not in doc["grid"]:
+        base = load(f"{task}_calibrate")
+        own = [f"{task}_calibrate_q{q:03d}" for q in (5, 15, 20, 30) if not (task == "pour" and q == 20)]
+        if not base or "rates" not in base or not any(load(n) for n in own):
+            continue  # the sweep did not run for this task
+        rho = base["rho"]["clean"]  # the rho run.py's q_sweep used
+        names = [f"{task}_calibrate", *([f"{task}_calibrate_q020"] if task == "pour" else []), *own]
+        for doc in (load(n) for n in names):
+            guidance = (doc or {}).get("guidance", {})
+            if not doc or "rates" not in doc or guidance.get("cost", "ee") != "ee" or rho not in doc["grid"]:
                 continue
             for m in doc["rho"]:
                 key = f"{m}@{rho:g}"
-                rows.setdefault((task, m, rho), {})[doc["guidance"].get("q_star", 0.1)] = {
+                rows.setdefault((task, m, rho), {})[guidance.get("q_star", 0.1)] = {
                     **doc["rates"][key], "success_and_collision_free": doc["score"][key]}
     if not rows:
         print("Not run (`python experiments/run.py q_sweep`).")
@@ -387,8 +388,8 @@ def latency_table() -> None:
     print("| scheduler | mode | grad | batch | torch | onnx |\n|---|---|---|---|---|---|")
     rows: dict[tuple, dict] = {}
     for r in doc["results"]:
-        if r.get("c_ob", "once") != "once":
-            continue  # the per-waypoint rows have their own table (c_ob_latency)
+        if r.get("c_ob", "once") != "once" or r.get("cost", "ee") != "ee" or r.get("spinning"):
+            continue  # per-waypoint, carried and spinning rows have their own tables
         rows.setdefault((r["scheduler"], r["steps"], r["mode"], r.get("grad", ""), r["batch"]), {})[r["backend"]] = r["ms_p50"]
     for (s, n, m, g, b), v in rows.items():
         print(f"| {s.upper()}-{n} | {m} | {g} | {b} | {v.get('torch', '-')} | {v.get('onnx', '-')} |")
@@ -403,9 +404,10 @@ def c_ob_latency() -> None:
     print(f"`lan-o3dp bench policy --threads {doc['threads']} --schedulers ddim`, clean mode, p50 ms "
           f"(per_waypoint / once in brackets):\n")
     print("| backend | scheduler | grad | batch | once | per_waypoint |\n|---|---|---|---|---|---|")
-    once = {(r["backend"], r["steps"], r.get("grad"), r["batch"]): r["ms_p50"] for r in doc["results"]
+    ee = [r for r in doc["results"] if r.get("cost", "ee") == "ee" and not r.get("spinning")]  # as the table says
+    once = {(r["backend"], r["steps"], r.get("grad"), r["batch"]): r["ms_p50"] for r in ee
             if r["mode"] == "clean" and r.get("c_ob", "once") == "once"}
-    for r in doc["results"]:
+    for r in ee:
         if r.get("c_ob") == "per_waypoint":
             base = once[(r["backend"], r["steps"], r.get("grad"), r["batch"])]
             print(f"| {r['backend']} | {r['scheduler'].upper()}-{r['steps']} | {r.get('grad')} | {r['batch']} | {base} | "
@@ -421,15 +423,17 @@ def spinning_latency() -> None:
         return
     print(f"`lan-o3dp bench policy --threads {doc['threads']} --schedulers ddim --onnx-spinning off,on`, p50 ms "
           f"(spinning on / off in brackets):\n")
-    print("| mode | grad | cost | C_ob | batch | torch | onnx, spinning off | onnx, spinning on |\n|---|---|---|---|---|---|---|---|")
+    print("| scheduler | mode | grad | cost | C_ob | batch | torch | onnx, spinning off | onnx, spinning on |\n"
+          "|---|---|---|---|---|---|---|---|---|")
     cells: dict[tuple, dict] = {}
     for r in doc["results"]:
-        key = (r["mode"], r.get("grad", ""), r.get("cost", "ee"), r.get("c_ob", "once"), r["batch"])
+        key = (f"{r['scheduler'].upper()}-{r['steps']}", r["mode"], r.get("grad", ""), r.get("cost", "ee"),
+               r.get("c_ob", "once"), r["batch"])
         column = r["backend"] if r["backend"] == "torch" else ("on" if r.get("spinning") else "off")
         cells.setdefault(key, {})[column] = r["ms_p50"]
-    for (mode, grad, cost, point, batch), v in cells.items():
+    for (sched, mode, grad, cost, point, batch), v in cells.items():
         on = f"{v['on']} ({v['on'] / v['off']:.2f}x)" if "on" in v and "off" in v else v.get("on", "-")
-        print(f"| {mode} | {grad} | {cost} | {point} | {batch} | {v.get('torch', '-')} | {v.get('off', '-')} | {on} |")
+        print(f"| {sched} | {mode} | {grad} | {cost} | {point} | {batch} | {v.get('torch', '-')} | {v.get('off', '-')} | {on} |")
 
 
 def last_step_pairs() -> None:

@@ -49,11 +49,12 @@ def main() -> None:
     rhos = [float(r) for r in args.rhos.split(",")]
     base = model.config.guidance
     if args.q_stars is not None:  # one rho, several Q*
-        if len(rhos) != 1 or rhos[0] <= 0 or args.q_star is not None:
-            ap.error("--q-stars takes one positive rho in --rhos, and no --q-star")
+        q_stars = [float(v) for v in args.q_stars.split(",")]
+        if len(rhos) != 1 or rhos[0] <= 0 or args.q_star is not None or min(q_stars) < 0:
+            ap.error("--q-stars takes Q* >= 0 (0: unguided), one positive rho in --rhos, and no --q-star")
         sides = [(f"Q*={q:g}" if q > 0 else "unguided", base.replace(mode="clean" if q > 0 else "none", rho=rhos[0],
                                                                       q_star=q if q > 0 else base.q_star))
-                 for q in (float(v) for v in args.q_stars.split(","))]
+                 for q in q_stars]
         varied = f"Q*, rho={rhos[0]:g}"
     else:
         extra = {"q_star": args.q_star} if args.q_star is not None else {}

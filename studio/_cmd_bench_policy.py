@@ -27,8 +27,10 @@ def _bench_policy(args: argparse.Namespace) -> int:
     if not schedulers or any(k not in ("ddpm", "ddim") for k in schedulers):
         raise CliError(f"--schedulers must be a comma-separated subset of ddpm,ddim, got {args.schedulers!r}")
     settings = args.onnx_spinning.split(",")
-    if not settings or any(v not in ("on", "off") for v in settings) or len(set(settings)) != len(settings):
+    if any(v not in ("on", "off") for v in settings) or len(set(settings)) != len(settings):
         raise CliError(f"--onnx-spinning must be off, on, or both (off,on), got {args.onnx_spinning!r}")
+    if settings != ["off"] and "onnx" not in backends:
+        raise CliError(f"--onnx-spinning {args.onnx_spinning} times the onnx backend; add onnx to --backends")
     doc = bench_policy(preset=args.preset, threads=args.threads, repeats_ddim=args.repeats,
                        repeats_ddpm=max(1, args.repeats // 4), backends=backends, schedulers=schedulers,
                        spinning=tuple(v == "on" for v in settings))

@@ -29,7 +29,8 @@ def test_bench_policy_latency() -> None:
     print(json.dumps(doc, indent=1))
     rows = doc["results"]
     assert {r["backend"] for r in rows} >= {"torch", "onnx"}
-    pick = {(r["backend"], r["scheduler"], r["mode"], r.get("grad"), r["batch"]): r["ms_p50"] for r in rows}
+    pick = {(r["backend"], r["scheduler"], r["mode"], r.get("grad"), r["batch"]): r["ms_p50"] for r in rows
+            if r.get("cost", "ee") == "ee" and r.get("c_ob", "once") == "once"}  # the paper's cost and C_ob
     for backend in sorted({r["backend"] for r in rows}):
         none = pick[(backend, "ddim", "none", None, 1)]
         cheap = pick[(backend, "ddim", "clean", "cheap", 1)]
