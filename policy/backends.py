@@ -24,12 +24,13 @@ class OnnxDenoiser:
     """The model's U-Net exported to ONNX and run by ONNX Runtime on the CPU.
 
     ``spinning``: whether ONNX Runtime's intra-op threads busy-wait for work after each run
-    (its default) instead of sleeping. Off by default here: between two denoiser calls the
-    sampler runs torch (the scheduler step, the cost and its nearest-point search), and
-    spinning threads take the cores that torch's own threads need (docs/results.md, latency).
+    (its default) instead of sleeping. Measured on 2 cores (docs/results.md, latency): on is
+    about 25% faster with the end-effector cost and the cheap gradient; off is faster, up to
+    2x, where more torch work runs between two denoiser calls (the carried cost, the exact
+    gradient), because the spinning threads hold the cores torch's threads need.
     """
 
-    def __init__(self, model: DiffusionPolicyModel, *, threads: int | None = None, spinning: bool = False) -> None:
+    def __init__(self, model: DiffusionPolicyModel, *, threads: int | None = None, spinning: bool = True) -> None:
         import onnxruntime as ort
 
         cfg = model.config
@@ -70,7 +71,7 @@ class OnnxDenoiser:
 
 
 def make_denoiser(model: DiffusionPolicyModel, backend: str, *, threads: int | None = None,
-                  spinning: bool = False) -> OnnxDenoiser | None:
+                  spinning: bool = True) -> OnnxDenoiser | None:
     """The denoiser for ``backend`` (None means the model's own torch U-Net; ``spinning``: see
     :class:`OnnxDenoiser`)."""
     if backend == "torch":

@@ -70,7 +70,7 @@ def _held_offsets(batch: int, n: int = 64) -> np.ndarray:
 
 def bench_policy(*, preset: str = "default", threads: int = 2, repeats_ddim: int = 20, repeats_ddpm: int = 5,
                  backends: tuple[str, ...] = BACKENDS, schedulers: tuple[str, ...] = ("ddpm", "ddim"),
-                 spinning: tuple[bool, ...] = (False,)) -> dict[str, Any]:
+                 spinning: tuple[bool, ...] = (True,)) -> dict[str, Any]:
     """Latency of one inference: ``{"threads", "model": {...}, "results": [rows]}`` (ms).
 
     Clean-mode rows come with each cost (``ee``; ``carried``, 64 held points) and each ``c_ob``

@@ -29,7 +29,7 @@ def _bench_policy(args: argparse.Namespace) -> int:
     settings = args.onnx_spinning.split(",")
     if any(v not in ("on", "off") for v in settings) or len(set(settings)) != len(settings):
         raise CliError(f"--onnx-spinning must be off, on, or both (off,on), got {args.onnx_spinning!r}")
-    if settings != ["off"] and "onnx" not in backends:
+    if settings != ["on"] and "onnx" not in backends:
         raise CliError(f"--onnx-spinning {args.onnx_spinning} times the onnx backend; add onnx to --backends")
     doc = bench_policy(preset=args.preset, threads=args.threads, repeats_ddim=args.repeats,
                        repeats_ddpm=max(1, args.repeats // 4), backends=backends, schedulers=schedulers,
@@ -76,8 +76,8 @@ def register(commands: Any, bench: Any) -> None:
     p.add_argument("--repeats", type=int, default=20, help="timed repeats per DDIM row (DDPM rows: a quarter)")
     p.add_argument("--backends", default="", help="comma-separated subset of torch,onnx (default: all)")
     p.add_argument("--schedulers", default="ddpm,ddim", help="rows for DDPM-100 and/or DDIM-16 (default: both)")
-    p.add_argument("--onnx-spinning", default="off",
-                   help="ONNX Runtime's thread spinning for the onnx rows: off (the default backend's), on, or off,on")
+    p.add_argument("--onnx-spinning", default="on",
+                   help="ONNX Runtime's thread spinning for the onnx rows: on (the backend's default), off, or off,on")
     add_json_flag(p)
     p.set_defaults(handler=_bench_policy)
 

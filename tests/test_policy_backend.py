@@ -54,10 +54,10 @@ def test_unknown_backend_is_refused(model_and_backend) -> None:
 
 
 def test_spinning_is_a_session_setting_that_leaves_the_samples_alone(model_and_backend) -> None:
-    model, quiet = model_and_backend
-    spinning = make_denoiser(model, "onnx", threads=1, spinning=True)
+    model, spinning = model_and_backend  # the default
+    quiet = make_denoiser(model, "onnx", threads=1, spinning=False)
     entry = "session.intra_op.allow_spinning"
-    assert quiet.session.get_session_options().get_session_config_entry(entry) == "0"  # the default
     assert spinning.session.get_session_options().get_session_config_entry(entry) == "1"
+    assert quiet.session.get_session_options().get_session_config_entry(entry) == "0"
     x, t, cond = torch.randn(2, 16, 10), torch.tensor([3, 70]), torch.randn(2, model.config.global_cond_dim)
     assert torch.allclose(quiet(x, t, cond), spinning(x, t, cond), atol=1e-6)
