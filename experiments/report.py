@@ -304,10 +304,11 @@ def q_sweep() -> None:
         print(f"| {task} | {m} | {rho:g} | " + " | ".join(cells) + " |")
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.4), sharey=True)
     colours = plt.get_cmap("tab10").colors
-    for k, ((task, m, rho), v) in enumerate(rows.items()):
+    tasks = list(dict.fromkeys(task for task, _, _ in rows))  # one colour per task, the mode by line style
+    for (task, m, rho), v in rows.items():
         grid = sorted(v)
         for ax, key in zip(axes, ("collision_free", "success_and_collision_free")):
-            ax.plot(grid, [v[q][key] for q in grid], marker="o", color=colours[k % len(colours)],
+            ax.plot(grid, [v[q][key] for q in grid], marker="o", color=colours[tasks.index(task) % len(colours)],
                     linestyle="-" if m == "clean" else "--", label=f"{task} {m}, rho={rho:g}")
     for ax, title in zip(axes, ("collision-free", "successful and collision-free")):
         ax.set_xlabel("Q* (m)")

@@ -52,9 +52,8 @@ def main() -> None:
         q_stars = [float(v) for v in args.q_stars.split(",")]
         if len(rhos) != 1 or rhos[0] <= 0 or args.q_star is not None or min(q_stars) < 0:
             ap.error("--q-stars takes Q* >= 0 (0: unguided), one positive rho in --rhos, and no --q-star")
-        sides = [(f"Q*={q:g}" if q > 0 else "unguided", base.replace(mode="clean" if q > 0 else "none", rho=rhos[0],
-                                                                      q_star=q if q > 0 else base.q_star))
-                 for q in q_stars]
+        sides = [(f"Q*={q:g}", base.replace(mode="clean", rho=rhos[0], q_star=q)) if q > 0
+                 else ("unguided", base.replace(mode="none", rho=0.0)) for q in q_stars]
         varied = f"Q*, rho={rhos[0]:g}"
     else:
         extra = {"q_star": args.q_star} if args.q_star is not None else {}
@@ -81,12 +80,16 @@ def main() -> None:
         ax.set_aspect("equal")
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)" if j == 1 else "z (m)")
-    top.legend(fontsize=7, loc="best")
+    handles, labels = top.get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=7, loc="lower center", ncol=3)  # below the axes, clear of the paths
     fig.suptitle(f"{args.task}, seed {args.seed}: clean guidance over {varied}, executed end-effector paths")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.14, 1, 1))
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.out, dpi=110)
-    record = {"task": args.task, "checkpoint": ckpt, "obstacle": args.obstacle, "seed": args.seed,
+    root = Path(__file__).resolve().parents[1]
+    where = Path(ckpt).resolve()
+    record = {"task": args.task, "checkpoint": str(where.relative_to(root)) if where.is_relative_to(root) else ckpt,
+              "obstacle": args.obstacle, "seed": args.seed,
               "sides": [{"mode": g.mode, "rho": g.rho, "q_star": g.q_star, "success": bool(f.success),
                          "collision_steps": f.collisions,
                          "min_clearance": None if not np.isfinite(f.min_clearance) else round(float(f.min_clearance), 4)}
