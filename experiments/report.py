@@ -276,15 +276,16 @@ def rho_sweep() -> None:
 def q_sweep() -> None:
     """Rates against Q* at each task's one rho: run.py's q_sweep group and the calibrations at
     0.10 m (and pour's at 0.20 m), whose grids hold that rho."""
+    from run import q_sweep_names  # the group's document names
+
     rows: dict[tuple[str, str, float], dict[float, dict]] = {}  # (task, mode, rho) -> Q* -> rates
     for task in ("pour", "brush", "tape_to_drawer"):
         base = load(f"{task}_calibrate")
-        own = [f"{task}_calibrate_q{q:03d}" for q in (5, 15, 20, 30) if not (task == "pour" and q == 20)]
-        if not base or "rates" not in base or not any(load(n) for n in own):
+        own = [doc for _, name in q_sweep_names(task) if (doc := load(name))]
+        if not base or "rates" not in base or not own:
             continue  # the sweep did not run for this task
         rho = base["rho"]["clean"]  # the rho run.py's q_sweep used
-        names = [f"{task}_calibrate", *([f"{task}_calibrate_q020"] if task == "pour" else []), *own]
-        for doc in (load(n) for n in names):
+        for doc in [base, *([load("pour_calibrate_q020")] if task == "pour" else []), *own]:
             guidance = (doc or {}).get("guidance", {})
             if not doc or "rates" not in doc or guidance.get("cost", "ee") != "ee" or rho not in doc["grid"]:
                 continue

@@ -35,6 +35,13 @@ def main() -> None:
     ap.add_argument("--q-stars", default=None, help="several Q* at the one rho of --rhos instead (0: unguided)")
     ap.add_argument("--out", required=True)
     args = ap.parse_args()
+    try:
+        rhos = [float(r) for r in args.rhos.split(",")]
+        q_stars = None if args.q_stars is None else [float(v) for v in args.q_stars.split(",")]
+    except ValueError:
+        ap.error(f"--rhos and --q-stars take comma-separated numbers in metres, got {args.rhos!r} and {args.q_stars!r}")
+    if q_stars is not None and (len(rhos) != 1 or rhos[0] <= 0 or args.q_star is not None or min(q_stars) < 0):
+        ap.error("--q-stars takes Q* >= 0 (0: unguided), one positive rho in --rhos, and no --q-star")
 
     import torch
 
@@ -46,12 +53,8 @@ def main() -> None:
     torch.set_num_threads(1)
     ckpt = args.checkpoint or str(default_checkpoint(args.task))
     model = load_model(ckpt)
-    rhos = [float(r) for r in args.rhos.split(",")]
     base = model.config.guidance
-    if args.q_stars is not None:  # one rho, several Q*
-        q_stars = [float(v) for v in args.q_stars.split(",")]
-        if len(rhos) != 1 or rhos[0] <= 0 or args.q_star is not None or min(q_stars) < 0:
-            ap.error("--q-stars takes Q* >= 0 (0: unguided), one positive rho in --rhos, and no --q-star")
+    if q_stars is not None:  # one rho, several Q*
         sides = [(f"Q*={q:g}", base.replace(mode="clean", rho=rhos[0], q_star=q)) if q > 0
                  else ("unguided", base.replace(mode="none", rho=0.0)) for q in q_stars]
         varied = f"Q*, rho={rhos[0]:g}"

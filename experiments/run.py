@@ -162,6 +162,11 @@ def rho_wide() -> list[tuple[str, str]]:
 Q_SWEEP = (0.05, 0.15, 0.2, 0.3)  # with each task's own calibration at 0.10 m, the Q* sweep's points
 
 
+def q_sweep_names(task: str) -> list[tuple[float, str]]:
+    """The Q* sweep's (Q*, document name) for ``task`` (pour's 0.20 m is pour_calibrate_q020's)."""
+    return [(q, f"{task}_calibrate_q{round(q * 100):03d}") for q in Q_SWEEP if not (task == "pour" and q == 0.2)]
+
+
 def q_sweep() -> list[tuple[str, str]]:
     """Collision-free rate against Q* (the paper's Figure 8 for Q*): each task's calibration
     command again, on the same seeds and obstacles, at one rho (the clean mode's calibrated
@@ -173,11 +178,8 @@ def q_sweep() -> list[tuple[str, str]]:
         if not calib.exists():
             continue  # the task group's calibration comes first (so --list shows these only after it ran)
         rho = json.loads(calib.read_text())["rho"]["clean"]
-        for q in Q_SWEEP:
-            if t == "pour" and q == 0.2:
-                continue
-            cmds.append((f"{t}_calibrate_q{round(q * 100):03d}",
-                         f"eval calibrate --task {t} --checkpoint {ckpt(t)} --obstacles {','.join(TASK_OBSTACLES[t])} "
+        for q, name in q_sweep_names(t):
+            cmds.append((name, f"eval calibrate --task {t} --checkpoint {ckpt(t)} --obstacles {','.join(TASK_OBSTACLES[t])} "
                          f"--episodes 4 --rhos {rho:g} --q-star {q:g} --json"))
     return cmds
 
