@@ -1,9 +1,13 @@
-"""The shipped policies (studio/checkpoints/<task>/): each loads through the skill registry
-and, in one seeded evaluation scene with an obstacle, solves the task with clean guidance and
-no collision where the unguided policy hit the obstacle or failed, within the checkpoint size
-limit. Random weights
-fail these scenes (tests/test_sim.py shows random actions fail every task; an untrained
-policy spills or wanders)."""
+"""The shipped policies (studio/checkpoints/<task>/): each loads through the skill registry,
+stays within the checkpoint size limit, solves its task on most of a few evaluation scenes, and
+with clean guidance clears the obstacle more often than unguided over several scenes.
+
+Rates over several scenes with margins, never one replay's outcome: a closed-loop rollout is
+chaotic, and float differences between CPUs change single episodes (a fresh clone on an AMD
+EPYC failed two seeded replays that passed where they were written). Random weights fail
+these rates (tests/test_sim.py shows random actions fail every task; an untrained policy spills
+or wanders).
+"""
 
 from __future__ import annotations
 
@@ -13,22 +17,23 @@ import pytest
 
 from studio.skills import CHECKPOINT_ROOT, SKILLS
 
-# task -> (evaluation seed, obstacle, what the unguided member did) of a scene in
-# docs/results/<task>_avoid_<obstacle>.json where the clean-guided member succeeded without a
-# collision and the unguided one did not: it hit the obstacle ("collides") or failed the task
-# ("fails"; on pour no evaluation scene had guidance avoid a hit, see docs/results.md). The test
-# replays the evaluation's batch and expects both outcomes again.
-SCENES = {
-    "pour": (0, "laptop", "fails"),
-    "brush": (2, "kettle", "collides"),
-    "tape_to_drawer": (7, "bottle", "collides"),
+# task -> the obstacle whose avoidance the rate test measures, or None where the shipped
+# policy's guided and unguided sides do not differ by a margin that six scenes can show
+# (docs/results.md section 4: pour 0-10 points; tape_to_drawer's kettle 5/10 against 8/10, and
+# 3 of 6 each in a run on another load). brush with the kettle: 0/10 unguided, 6/10 clean.
+AVOIDANCE = {
+    "pour": None,
+    "brush": "kettle",
+    "tape_to_drawer": None,
 }
+SUCCESS_SCENES = range(4)  # evaluation seeds (studio/evaluation.py: evaluation starts at 0)
+AVOIDANCE_SCENES = range(6)
 
 SHIPPED = sorted(d.name for d in CHECKPOINT_ROOT.iterdir() if any(d.glob("*.safetensors"))) if CHECKPOINT_ROOT.is_dir() else []
 
 
-def test_every_shipped_checkpoint_has_a_scene_here_and_a_skill():
-    assert set(SHIPPED) == set(SCENES), "add the new checkpoint's evaluation scene to SCENES"
+def test_every_shipped_checkpoint_has_an_avoidance_entry_and_a_skill():
+    assert set(SHIPPED) == set(AVOIDANCE), "add the new checkpoint's obstacle (or None) to AVOIDANCE"
     for task in SHIPPED:
         assert any(s.task == task and s.checkpoint == CHECKPOINT_ROOT / task for s in SKILLS.values())
 
@@ -42,35 +47,40 @@ def test_shipped_checkpoint_is_small_calibrated_and_trained_on_its_task(task):
     assert set(meta["guidance_calibration"]["rho"]) == {"noisy", "clean"}
 
 
+def _episodes(task: str, obstacle: str | None, modes: tuple[str, ...], seeds: range) -> list[list[dict]]:
+    from studio.evaluation import EvalSpec, default_checkpoint, run_episodes
+
+    spec = EvalSpec(task=task, checkpoint=str(default_checkpoint(task)), obstacle=obstacle, modes=modes,
+                    guidance=tuple({} for _ in modes))
+    return run_episodes(spec, seeds)
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("task", SHIPPED)
-def test_shipped_checkpoint_solves_a_guided_scene(task):
-    import torch
+def test_shipped_checkpoint_solves_most_scenes(task):
+    records = [r[0] for r in _episodes(task, None, ("none",), SUCCESS_SCENES)]
+    solved = sum(r["success"] for r in records)
+    # Measured 85-100% over 20 episodes (docs/results.md); half of four fails at 85% with p = 0.005.
+    assert solved >= len(records) // 2, f"{task}: solved {solved} of {len(records)} scenes: {records}"
 
-    from policy import load_model
-    from sim import Env, ObstacleRequest
-    from studio.evaluation import default_checkpoint, member_guidance
-    from studio.rollout import ClosedLoop, env_options
 
-    torch.set_num_threads(1)
-    seed, obstacle, unguided_outcome = SCENES[task]
-    model = load_model(default_checkpoint(task))
-    modes = ["none", "noisy", "clean"]  # the evaluation's batch, so the scene replays as evaluated
-    params = member_guidance(model.config.guidance, model.calibrated_rho, modes, [{}] * 3)
-    envs = [Env(task, **env_options(model.config)) for _ in modes]
-    try:
-        loop = ClosedLoop(model, envs, guidance=params, record_history=False)
-        loop.reset(seed, obstacles=[ObstacleRequest.parse(obstacle)], noise_seed=seed)
-        unguided, _, clean = loop.run(envs[0].max_steps)
-    finally:
-        for env in envs:
-            env.close()
-    if unguided_outcome == "collides":
-        assert unguided.collisions > 0, f"{task} seed {seed}: the unguided policy no longer meets the {obstacle}"
-        assert sum(unguided.collision_parts.values()) > 0, "the contacts are not attributed to any part"
-    else:
-        assert not unguided.success, f"{task} seed {seed}: the unguided policy now succeeds"
-    assert clean.success, f"{task} seed {seed}, clean guidance: {clean.reason or 'ran out of steps'}"
-    assert clean.collisions == 0, f"{task} seed {seed}: clean guidance touched the {obstacle} ({clean.collisions} steps)"
+@pytest.mark.slow
+@pytest.mark.parametrize("task", [t for t in SHIPPED if AVOIDANCE.get(t)])
+def test_clean_guidance_clears_the_obstacle_more_often(task):
+    obstacle = AVOIDANCE[task]
+    pairs = _episodes(task, obstacle, ("none", "clean"), AVOIDANCE_SCENES)
+    unguided = [p[0] for p in pairs]
+    clean = [p[1] for p in pairs]
+    assert sum(sum(r["collision_parts"].values()) for r in unguided) > 0, "contacts are not attributed to any part"
+    free_unguided = sum(r["collision_free"] for r in unguided)
+    free_clean = sum(r["collision_free"] for r in clean)
+    touched_unguided = sum(r["collision_steps"] for r in unguided)
+    touched_clean = sum(r["collision_steps"] for r in clean)
+    summary = f"{task} with the {obstacle} over seeds {list(AVOIDANCE_SCENES)}: collision-free {free_unguided} unguided, {free_clean} clean; " \
+              f"contact steps {touched_unguided} unguided, {touched_clean} clean"
+    # With 0/10 and 6/10 measured, clean fails to beat unguided on six scenes with p ~ 0.004.
+    assert free_clean > free_unguided, summary
+    assert touched_clean < touched_unguided, summary
 
 
 @pytest.mark.parametrize("task", SHIPPED)

@@ -62,14 +62,18 @@ def test_studio_in_chromium(studio, tmp_path) -> None:
             page.wait_for_function("[...window.__viserNodes].some((n) => n.startsWith('/side0/robot/'))",
                                    timeout=90_000)
             page.get_by_text("UNTRAINED POLICY").first.wait_for(timeout=30_000)
-            close = page.locator(".mantine-Notification-closeButton")  # viser's software-WebGL notice
-            if close.count():
-                close.first.click()
-            time.sleep(3.0)  # the scene fades in
+            # viser's software-WebGL notice: dismissed from the page's own script, since a click
+            # through Playwright waits for the sliding notification to hold still (it timed out
+            # under load on another machine).
+            page.evaluate("document.querySelectorAll('.mantine-Notification-closeButton').forEach((b) => b.click())")
             shot = tmp_path / "studio.png"
-            page.screenshot(path=str(shot))
-            pixels = np.asarray(Image.open(shot).convert("RGB"))[:, :700]
-            assert len(np.unique(pixels.reshape(-1, 3), axis=0)) > 500, "the 3-D view looks empty"
+
+            def drawn() -> bool:  # the scene fades in: wait for the drawing, not a fixed time
+                page.screenshot(path=str(shot))
+                pixels = np.asarray(Image.open(shot).convert("RGB"))[:, :700]
+                return len(np.unique(pixels.reshape(-1, 3), axis=0)) > 500
+
+            assert _poll(drawn, 60), "the 3-D view looks empty"
 
             # A viewer has no guidance controls; the token unlocks them.
             assert page.get_by_role("slider").count() == 0
