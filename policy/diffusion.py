@@ -365,7 +365,8 @@ class DiffusionPolicyModel(nn.Module):
 
         noisy: D on A_k itself (J = I). clean/cheap: D on A_0|k with the network's Jacobian
         skipped (1/sqrt(abar_k) for epsilon, identity for sample). clean/exact: autograd
-        through the network; the world-frame gradient is ``s^-1 J^T s dD/da`` (s = half-range).
+        through the network; the world-frame gradient is ``s^-1 J^T s dD/da`` (s = half-range),
+        kept on the position dimensions (the rotation and gripper ones stay zero in every mode).
         ``held (B, J, 3)``: carried points (end-effector frame), turned by each waypoint's own
         rotation on the trajectory the cost is measured on. ``cloud (B, K, 3)``: obstacle points
         for the members flagged ``per_wp``, whose waypoints each take their nearest one as ``C_ob``
@@ -393,7 +394,10 @@ class DiffusionPolicyModel(nn.Module):
                 v = torch.zeros_like(a_k)
                 v[..., :3] = g_clean * s[:3] * exact.to(v.dtype)[:, None, None]  # dD/dA_0|k, normalised
                 (vjp,) = torch.autograd.grad(x0, a_in, grad_outputs=v)
-                g = torch.where(exact[:, None, None], vjp / s, g)
+                # Positions only: the cost is a distance in metres, and the step divides by s
+                # again, so a rotation or gripper component would weigh 1/s^2 (650x a position
+                # one for pour's narrowest rotation dimension) and turn the hand instead.
+                g[..., :3] = torch.where(exact[:, None, None], vjp[..., :3] / s[:3], g[..., :3])
         return g
 
     # ----- helpers of sample -----

@@ -176,6 +176,19 @@ def test_guidance_pushes_waypoints_away_from_the_obstacle() -> None:
         assert after > before + 0.005, (mode, grad, before, after)
 
 
+@pytest.mark.parametrize("mode, grad", [("noisy", "exact"), ("clean", "exact"), ("clean", "cheap")])
+def test_guidance_moves_positions_only(mode: str, grad: str) -> None:
+    """Guided on the last step alone, the member differs from its unguided twin in x, y, z and
+    nowhere else: the exact gradient once turned the hand (its rotation rows weighed 1/s^2)."""
+    eps = make_episodes()
+    model = build_model(eps, small_config()).eval()
+    base = model.sample(obs_batch(eps, 1), seed=4, guidance=GuidanceParams(mode="none", steps=8)).actions
+    g = GuidanceParams(mode=mode, grad=grad, rho=0.05, q_star=10.0, steps=8, window=1)
+    res = model.sample(obs_batch(eps, 2), guidance=[g, None], c_ob=base[0, 8, :3], seed=4).actions
+    assert np.abs(res[0, :, :3] - res[1, :, :3]).max() > 1e-3, "guidance did not move the positions"
+    assert np.allclose(res[0, :, 3:], res[1, :, 3:], atol=1e-6), np.abs(res[0, :, 3:] - res[1, :, 3:]).max()
+
+
 def test_training_lowers_the_loss_and_writes_the_run(tmp_path: Path) -> None:
     eps = make_episodes()
     cfg = small_config(task="unit", prediction_type="sample")
