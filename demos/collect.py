@@ -54,11 +54,19 @@ class CollectReport:
         }
 
 
-def run_expert_episode(env: Any, seed: int) -> tuple[EpisodeRecorder, dict[str, Any], str | None]:
-    """Reset ``env`` to ``seed`` and record its expert; returns (steps, scene, failure reason)."""
+def run_expert_episode(env: Any, seed: int, style: str = "scripted") -> tuple[EpisodeRecorder, dict[str, Any], str | None]:
+    """Reset ``env`` to ``seed`` and record its expert; returns (steps, scene, failure reason).
+
+    ``style`` (``sim.experts.STYLES``) varies the expert's waypoints; its DART noise perturbs
+    the executed action while the recorded action stays the expert's own.
+    """
+    from sim.experts import expert_style, noise_rng
+
+    style = expert_style(style)
+    noise = noise_rng(seed)
     obs = env.reset(seed)
     scene = env.scene_description()
-    expert = env.make_expert()
+    expert = env.make_expert(style=style)
     recorder = EpisodeRecorder()
     info = None
     while len(recorder) < env.max_steps:
@@ -66,7 +74,7 @@ def run_expert_episode(env: Any, seed: int) -> tuple[EpisodeRecorder, dict[str, 
         if action is None:
             break
         recorder.add(obs, action, env.get_state())
-        obs, info = env.step(action)
+        obs, info = env.step(style.perturb(action, noise))
         if info.done:
             break
     if info is not None and info.success:
@@ -89,6 +97,7 @@ def collect(
     camera: str = "front",
     n_points: int = 256,
     scene_cloud: bool = True,
+    style: str = "human",
     max_attempts: int | None = None,
     progress: bool = True,
     on_episode: Callable[[int, int], None] | None = None,
@@ -103,6 +112,8 @@ def collect(
         camera: camera view the observations are rendered from.
         n_points: N, points per object-centric cloud.
         scene_cloud: also record the cropped scene cloud (``--obs scene`` training).
+        style: the expert's variation (``sim.experts.STYLES``): ``human`` (a teleoperator's
+            spread of paths, speeds and corrections) or ``scripted`` (the task's one path).
         max_attempts: give up after this many seeds (default ``2 * episodes + 10``).
         progress: a tqdm bar on stderr.
         on_episode: called with (index in store, seed) after each commit.
@@ -122,12 +133,13 @@ def collect(
         bar = tqdm(total=episodes, desc=f"collect {task}", unit="ep", file=sys.stderr, disable=not progress)
         s = seed
         while len(report.kept) < episodes and s < seed + attempts:
-            recorder, scene, reason = run_expert_episode(env, s)
+            recorder, scene, reason = run_expert_episode(env, s, style)
             if reason is None:
                 state_dim = recorder.sim_state_dim
                 data = recorder.arrays(sim_state_width=width)
                 width = data[SIM_STATE].shape[1]
-                meta = episode_record(env, source="scripted", success=True, scene=scene, sim_state_dim=state_dim)
+                meta = episode_record(env, source="scripted", success=True, scene=scene, sim_state_dim=state_dim,
+                                      expert_style=style)
                 index = store.append(data, meta)
                 report.kept.append(s)
                 bar.update(1)

@@ -27,6 +27,8 @@ import pybullet as p
 
 from sim import objects as lib
 from sim.camera import Camera, make_camera
+from sim.experts import ExpertStyle, expert_style, style_rng
+from sim.experts import detour as detour_waypoints
 from sim.perception import farthest_point_sample, scene_points, segment_points
 from sim.robot import HAND_LINK, WORKSPACE_HIGH, WORKSPACE_LOW, Panda
 from sim.rotations import quat_to_matrix, rot6d_to_quat
@@ -71,9 +73,13 @@ class ObstacleRequest:
     mesh_path: str | None = None
     at: tuple[float, float] | None = None
     scale: float = 1.0
+    orientation: tuple[float, float, float, float] | None = None  # xyzw; None: as built (upright, yaw 0)
 
     def to_dict(self) -> dict:
-        return {"category": self.category, "mesh_path": self.mesh_path, "at": self.at, "scale": self.scale}
+        d = {"category": self.category, "mesh_path": self.mesh_path, "at": self.at, "scale": self.scale}
+        if self.orientation is not None:
+            d["orientation"] = list(self.orientation)
+        return d
 
     @classmethod
     def parse(cls, spec: str, at: tuple[float, float] | None = None, scale: float = 1.0) -> "ObstacleRequest":
@@ -300,6 +306,8 @@ class Env:
         color = ("gray", "brown", "black", "silver", "purple")[index % 5]
         spec = lib.ObjectSpec(name=name, category=req.category, color=color, mesh_path=req.mesh_path, scale=req.scale)
         self.add_object(spec, (0.0, 0.0, -5.0 - index), role="obstacle")  # park, then place
+        if req.orientation is not None:
+            self.move_object(name, (0.0, 0.0, -5.0 - index), req.orientation)
         if req.at is not None:
             self.move_object(name, (req.at[0], req.at[1], self._rest_height(name)))
         else:
@@ -669,8 +677,19 @@ class Env:
 
     # Expert -------------------------------------------------------------------------------------
 
-    def make_expert(self) -> "WaypointFollower":
-        return WaypointFollower(self, self.task.expert(self))
+    def make_expert(self, *, style: "str | ExpertStyle | None" = None,
+                    detour: tuple[str, str] | tuple[str, str, float] | None = None) -> "WaypointFollower":
+        """The task's scripted expert as 10 Hz actions, read from the scene as it is now.
+
+        ``style`` (``sim.experts.STYLES``) varies its waypoints, seeded by the scene's seed;
+        ``detour`` = (obstacle name, side[, margin]) carries the held object around that obstacle.
+        """
+        stream = self.task.expert(self)
+        if style is not None:
+            stream = expert_style(style).waypoints(stream, style_rng(self.seed or 0))
+        if detour is not None:
+            stream = detour_waypoints(self, stream, *detour)
+        return WaypointFollower(self, stream)
 
     def close(self) -> None:
         if self.cid is not None and p.isConnected(self.cid):

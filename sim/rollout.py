@@ -28,6 +28,25 @@ def expert_policy(env: Env) -> ActionFn:
     return env.make_expert().act
 
 
+def styled_expert(style: str) -> PolicyFactory:
+    """The expert varied by ``style`` (``sim.experts.STYLES``), executing its DART noise as
+    collection does (the recorded actions would be the unperturbed ones)."""
+    from sim.experts import expert_style, noise_rng
+
+    chosen = expert_style(style)
+
+    def factory(env: Env) -> ActionFn:
+        follower, noise = env.make_expert(style=chosen), noise_rng(env.seed or 0)
+
+        def act(obs: Observation) -> "np.ndarray | None":
+            action = follower.act(obs)
+            return None if action is None else chosen.perturb(action, noise)
+
+        return act
+
+    return factory
+
+
 def run_episode(env: Env, seed: int, policy: PolicyFactory = expert_policy, *, max_steps: int | None = None, **reset_kwargs) -> EpisodeResult:
     """Reset to ``seed`` and step ``policy(env)`` (default: the scripted expert) until done.
 

@@ -43,7 +43,7 @@ def _collect(args: argparse.Namespace) -> int:
     try:
         report = collect(
             args.task, args.episodes, args.out, seed=args.seed, camera=args.camera, n_points=args.points,
-            scene_cloud=not args.no_scene_cloud, max_attempts=args.max_attempts, progress=not args.no_progress,
+            scene_cloud=not args.no_scene_cloud, style=args.style, max_attempts=args.max_attempts, progress=not args.no_progress,
         )
     except _store_errors() as exc:
         raise CliError(str(exc)) from None
@@ -143,6 +143,9 @@ def register(commands: argparse._SubParsersAction, bench: argparse._SubParsersAc
     p.add_argument("--camera", default="front", help="camera view of the observations")
     p.add_argument("--points", type=int, default=256, help="N, points per object-centric cloud")
     p.add_argument("--no-scene-cloud", action="store_true", help="skip the scene cloud (no --obs scene training)")
+    p.add_argument("--style", default="human", choices=["human", "scripted"],
+                   help="expert variation: human (a teleoperator's spread of paths, speeds and corrections; default) "
+                        "or scripted (the task's one deterministic path, as stores before it were collected)")
     p.add_argument("--max-attempts", type=int, default=None, help="seeds to try at most (default 2*episodes+10)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     add_json_flag(p)

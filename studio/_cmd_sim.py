@@ -80,17 +80,21 @@ def _scene(args: argparse.Namespace) -> int:
 
 def _expert(args: argparse.Namespace) -> int:
     from sim.env import Env
-    from sim.rollout import run_episode
+    from sim.experts import STYLES
+    from sim.rollout import run_episode, styled_expert
 
+    if args.style not in STYLES:
+        raise CliError(f"unknown --style {args.style!r}; styles: {', '.join(STYLES)}")
     results = []
     with Env(_check_task(args.task), render=args.render, gui=args.gui) as env:
         for seed in parse_seeds(args.seeds):
-            r = run_episode(env, seed, perturb=args.perturb)
+            r = run_episode(env, seed, styled_expert(args.style), perturb=args.perturb)
             results.append({"seed": seed, "success": r.success, "steps": r.steps, "reason": r.reason})
             if not args.json:
                 print(f"seed {seed}: {'success' if r.success else 'FAIL'} in {r.steps} steps" + (f" ({r.reason})" if r.reason else ""))
     if args.json:
-        emit(args, {"task": args.task, "results": results})
+        emit(args, {"task": args.task, "style": args.style, "success_rate": sum(r["success"] for r in results) / max(len(results), 1),
+                    "results": results})
     return 0
 
 
@@ -176,6 +180,8 @@ def register(commands, bench) -> None:
     expert.add_argument("--task", required=True)
     expert.add_argument("--seeds", default="0:5", help="A:B (B exclusive) or one seed")
     expert.add_argument("--perturb", choices=["clutter", "similar", "instance"], default=None)
+    expert.add_argument("--style", default="scripted",
+                        help="the expert's variation: scripted (the task's one path) or human (collection's default)")
     expert.add_argument("--render", action="store_true", help="render observations (slower)")
     expert.add_argument("--gui", action="store_true", help="open pybullet's GUI (local debugging)")
     add_json_flag(expert)

@@ -25,6 +25,9 @@ if TYPE_CHECKING:  # the env passes itself to the hooks; no import cycle at run 
     from sim.env import Env
 
 PAPER_OBSTACLES: tuple[str, ...] = ("bottle", "box", "kettle", "phone", "laptop")
+# Waypoint phases that expert styles and detours act on (sim/experts.py).
+APPROACH = "approach"  # the first target above the grasp
+TRANSFER = "transfer"  # the end of the carrying move (grasped object from its place to its goal)
 
 
 @dataclass
@@ -37,6 +40,7 @@ class Waypoint:
     speed: float = 0.25  # m/s, linear
     hold: int = 0  # control steps to wait once reached (gripper closing, settling)
     angular_speed: float = 1.2  # rad/s
+    phase: str | None = None  # APPROACH, TRANSFER or None
 
 
 def closed(wp: Waypoint) -> Waypoint:

@@ -18,7 +18,7 @@ from scipy.spatial.transform import Rotation
 
 from sim.objects import ObjectSpec
 from sim.tasks._util import down_quat
-from sim.tasks.base import Task, Waypoint
+from sim.tasks.base import APPROACH, TRANSFER, Task, Waypoint
 from sim.types import GRIPPER_CLOSED, GRIPPER_OPEN
 
 COLORS = ("green", "blue", "red", "white", "brown")
@@ -69,13 +69,14 @@ class BottleUpright(Task):
         q_place = (Rotation.from_euler("y", -45, degrees=True) * down).as_quat()
         approach = Rotation.from_quat(q_grasp).apply([0.0, 0.0, 1.0])
         grasp = body.copy()
-        yield Waypoint(grasp - approach * 0.10, q_grasp, speed=0.3)
+        yield Waypoint(grasp - approach * 0.10, q_grasp, speed=0.3, phase=APPROACH)
         yield Waypoint(grasp, q_grasp, speed=0.15)
         yield Waypoint(grasp, q_grasp, gripper=GRIPPER_CLOSED, hold=3)
         lifted = grasp + [0, 0, 0.06 + grip_to_bottom]
         yield Waypoint(lifted, q_grasp, gripper=GRIPPER_CLOSED, speed=0.2)
         place = np.array([float(np.clip(grasp[0] + 0.08, 0.58, 0.66)), grasp[1], grip_to_bottom + 0.008])
-        yield Waypoint(place + [0, 0, 0.06], q_place, gripper=GRIPPER_CLOSED, speed=0.2, angular_speed=1.0)
+        yield Waypoint(place + [0, 0, 0.06], q_place, gripper=GRIPPER_CLOSED, speed=0.2, angular_speed=1.0,
+                       phase=TRANSFER)
         yield Waypoint(place, q_place, gripper=GRIPPER_CLOSED, speed=0.1, hold=2)
         yield Waypoint(place, q_place, gripper=GRIPPER_OPEN, hold=4)
         back = Rotation.from_quat(q_place).apply([0.0, 0.0, -1.0])

@@ -19,7 +19,7 @@ from scipy.spatial.transform import Rotation
 
 from sim.objects import ObjectSpec
 from sim.tasks._util import down_quat, yaw_quat
-from sim.tasks.base import Task, Waypoint
+from sim.tasks.base import APPROACH, TRANSFER, Task, Waypoint
 from sim.types import GRIPPER_CLOSED
 
 STROKE_MIN = 0.06
@@ -93,12 +93,13 @@ class Brush(Task):
         start = pan_floor - u * 0.045 - [0, 0, 0.004]
         end = pan_floor + u * 0.045 - [0, 0, 0.004]
         q0 = down_quat(yaw + math.pi / 2)  # fingers across the handle
-        yield Waypoint(handle + [0, 0, 0.10], q0, speed=0.3)
+        yield Waypoint(handle + [0, 0, 0.10], q0, speed=0.3, phase=APPROACH)
         yield Waypoint(handle, q0, speed=0.15)
         yield Waypoint(handle, q0, gripper=GRIPPER_CLOSED, hold=3)
         lift = handle + [0, 0, 0.15]
         yield Waypoint(lift, q0, gripper=GRIPPER_CLOSED, speed=0.2)
-        yield Waypoint(start + offset + [0, 0, 0.08], q1, gripper=GRIPPER_CLOSED, speed=0.25, angular_speed=1.0)
+        yield Waypoint(start + offset + [0, 0, 0.08], q1, gripper=GRIPPER_CLOSED, speed=0.25, angular_speed=1.0,
+                       phase=TRANSFER)
         yield Waypoint(start + offset, q1, gripper=GRIPPER_CLOSED, speed=0.1)
         yield Waypoint(end + offset, q1, gripper=GRIPPER_CLOSED, speed=0.06)
         yield Waypoint(end + offset + [0, 0, 0.08], q1, gripper=GRIPPER_CLOSED, speed=0.15, hold=2)

@@ -18,7 +18,7 @@ from scipy.spatial.transform import Rotation
 
 from sim.objects import ObjectSpec
 from sim.tasks._util import down_quat, yaw_quat
-from sim.tasks.base import Task, Waypoint
+from sim.tasks.base import APPROACH, TRANSFER, Task, Waypoint
 from sim.types import GRIPPER_CLOSED
 
 N_SPHERES = 9
@@ -82,13 +82,13 @@ class Pour(Task):
         grasp = np.array([*(bowl[:2] + away * rim_r), bowl[2] + dims["height"] - 0.015])
         closing = math.atan2(away[1], away[0])
         q = down_quat(closing)
-        yield Waypoint(grasp + [0, 0, 0.10], q, speed=0.3)
+        yield Waypoint(grasp + [0, 0, 0.10], q, speed=0.3, phase=APPROACH)
         yield Waypoint(grasp, q, speed=0.15)
         yield Waypoint(grasp, q, gripper=GRIPPER_CLOSED, hold=3)
         lift = grasp + [0, 0, 0.14]
         yield Waypoint(lift, q, gripper=GRIPPER_CLOSED, speed=0.15)
         over = np.array([*(pan[:2] + away * (rim_r + 0.01)), lift[2]])
-        yield Waypoint(over, q, gripper=GRIPPER_CLOSED, speed=0.2)
+        yield Waypoint(over, q, gripper=GRIPPER_CLOSED, speed=0.2, phase=TRANSFER)
         # Tip about the horizontal axis across the carrying direction (opening toward the pan).
         axis = np.cross([*away, 0.0], [0.0, 0.0, 1.0])
         tipped = (Rotation.from_rotvec(axis * TILT) * Rotation.from_quat(q)).as_quat()

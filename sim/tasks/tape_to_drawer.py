@@ -15,7 +15,7 @@ import numpy as np
 
 from sim.objects import ObjectSpec
 from sim.tasks._util import down_quat, rotate_xy, yaw_quat
-from sim.tasks.base import Task, Waypoint
+from sim.tasks.base import APPROACH, TRANSFER, Task, Waypoint
 from sim.tasks.close_drawer import CLOSED_TOLERANCE, drawer_open, push_closed, set_drawer_friction
 from sim.types import GRIPPER_CLOSED, GRIPPER_OPEN
 
@@ -87,13 +87,13 @@ class TapeToDrawer(Task):
         side = np.array([-1.0, 0.0])
         q = down_quat(math.atan2(side[1], side[0]))
         grasp = np.array([*(tape[:2] + side * rim_r), tape[2] + dims["height"] - 0.012])
-        yield Waypoint(grasp + [0, 0, 0.10], q, speed=0.3)
+        yield Waypoint(grasp + [0, 0, 0.10], q, speed=0.3, phase=APPROACH)
         yield Waypoint(grasp, q, speed=0.15)
         yield Waypoint(grasp, q, gripper=GRIPPER_CLOSED, hold=3)
         carry_z = env.keypoint("drawer", "top")[2] + dims["height"] + 0.05
         yield Waypoint(np.array([*grasp[:2], carry_z]), q, gripper=GRIPPER_CLOSED, speed=0.2)
         above = np.array([*(drop_center[:2] + side * rim_r), carry_z])
-        yield Waypoint(above, q, gripper=GRIPPER_CLOSED, speed=0.25)
+        yield Waypoint(above, q, gripper=GRIPPER_CLOSED, speed=0.25, phase=TRANSFER)
         release = np.array([above[0], above[1], floor[2] + dims["height"] - 0.012 + 0.012])
         yield Waypoint(release, q, gripper=GRIPPER_CLOSED, speed=0.12)
         yield Waypoint(release, q, gripper=GRIPPER_OPEN, hold=4)
