@@ -106,10 +106,11 @@ class ExpertStyle:
 STYLES: dict[str, ExpertStyle] = {
     "scripted": ExpertStyle("scripted"),
     # Offsets sized to the paper's tabletop: a 10 cm sideways bow and 5 cm lift on a 25-50 cm
-    # transfer, +-25% speed, 6 mm executed noise (clipped at 1.5 cm).
+    # transfer, +-25% speed, 3 mm executed noise clipped at 8 mm (6 mm tipped 6 of 60 bottles over
+    # at the place).
     "human": ExpertStyle(
         "human", via_probability=0.85, lateral=0.10, lift=0.05, speed=(0.75, 1.25), speed_jitter=0.1,
-        pause_probability=0.25, pause_steps=4, approach=0.03, approach_lift=0.04, noise=0.006, noise_clip=0.015,
+        pause_probability=0.25, pause_steps=4, approach=0.03, approach_lift=0.04, noise=0.003, noise_clip=0.008,
     ),
 }
 
