@@ -62,10 +62,10 @@ def task_group(task: str, obstacles: tuple[str, ...], calib_episodes: int = 4) -
     ]
     if not obstacles:
         return cmds
-    cmds.append((f"{task}_calibrate", f"eval calibrate --task {task} --checkpoint {c} --obstacles {','.join(obstacles)} "
+    cmds.append((f"{task}_calibrate", f"eval calibrate --placement slide --task {task} --checkpoint {c} --obstacles {','.join(obstacles)} "
                                       f"--episodes {calib_episodes} --rhos {RHO_GRID} --write --json"))
     for o in obstacles:
-        cmds.append((f"{task}_avoid_{o}", f"eval avoidance --task {task} --checkpoint {c} --obstacle {o} "
+        cmds.append((f"{task}_avoid_{o}", f"eval avoidance --placement slide --task {task} --checkpoint {c} --obstacle {o} "
                                           f"--episodes {AVOID_EPISODES} --modes none,noisy,clean --json"))
     return cmds
 
@@ -86,7 +86,7 @@ def pour_q020() -> list[tuple[str, str]]:
     point) on pour: its own rho calibration (not written into the checkpoint), then the five
     obstacles, and the bottle and the kettle without the final step's guidance."""
     c = ckpt("pour")
-    cmds = [("pour_calibrate_q020", f"eval calibrate --task pour --checkpoint {c} --obstacles {','.join(OBSTACLES)} "
+    cmds = [("pour_calibrate_q020", f"eval calibrate --placement slide --task pour --checkpoint {c} --obstacles {','.join(OBSTACLES)} "
                                     f"--episodes 4 --rhos {RHO_GRID} --q-star 0.2 --json")]
     calib = OUT / "pour_calibrate_q020.json"
     if calib.exists():  # the avoidance commands use the rho it found (so --list shows them only after it ran)
@@ -96,7 +96,7 @@ def pour_q020() -> list[tuple[str, str]]:
             for suffix, flag in (("", ""), ("_no_last_step", " --no-last-step")):
                 if suffix and o not in ("bottle", "kettle"):  # the ablation: the two obstacles in the way
                     continue
-                cmds.append((f"pour_q020_avoid_{o}{suffix}", f"eval avoidance --task pour --checkpoint {c} --obstacle {o} "
+                cmds.append((f"pour_q020_avoid_{o}{suffix}", f"eval avoidance --placement slide --task pour --checkpoint {c} --obstacle {o} "
                                                             f"--episodes {AVOID_EPISODES} --modes none,noisy,clean {q}{flag} --json"))
     return cmds
 
@@ -110,13 +110,13 @@ def cost_variant(task: str, name: str, flags: str, grid: str) -> list[tuple[str,
     calibration seeds (not written into the checkpoint), then the task's obstacles at the rho
     it found. Documents ``<task>_<name>_calibrate`` and ``<task>_<name>_avoid_<obstacle>``."""
     c, obstacles = ckpt(task), TASK_OBSTACLES[task]
-    cmds = [(f"{task}_{name}_calibrate", f"eval calibrate --task {task} --checkpoint {c} --obstacles {','.join(obstacles)} "
+    cmds = [(f"{task}_{name}_calibrate", f"eval calibrate --placement slide --task {task} --checkpoint {c} --obstacles {','.join(obstacles)} "
                                          f"--episodes 4 --rhos {grid} {flags} --json")]
     calib = OUT / f"{task}_{name}_calibrate.json"
     if calib.exists():  # the avoidance commands use the rho it found (so --list shows them only after it ran)
         rho = json.loads(calib.read_text())["rho"]
         both = f"{flags} --rho noisy={rho['noisy']:g},clean={rho['clean']:g}"
-        cmds += [(f"{task}_{name}_avoid_{o}", f"eval avoidance --task {task} --checkpoint {c} --obstacle {o} "
+        cmds += [(f"{task}_{name}_avoid_{o}", f"eval avoidance --placement slide --task {task} --checkpoint {c} --obstacle {o} "
                                               f"--episodes {AVOID_EPISODES} --modes none,noisy,clean {both} --json")
                  for o in obstacles]
     return cmds
@@ -140,12 +140,12 @@ def brush_more() -> list[tuple[str, str]]:
     """Brush, where the two costs differ most, on 20 more evaluation scenes (seeds 10-29): the
     end-effector cost at the checkpoint's calibrated rho, the carried cost at its own."""
     c = ckpt("brush")
-    cmds = [(f"brush_avoid_{o}_s10", f"eval avoidance --task brush --checkpoint {c} --obstacle {o} --seed 10 "
+    cmds = [(f"brush_avoid_{o}_s10", f"eval avoidance --placement slide --task brush --checkpoint {c} --obstacle {o} --seed 10 "
                                      f"--episodes 20 --modes none,clean --json") for o in TASK_OBSTACLES["brush"]]
     calib = OUT / "brush_carried_calibrate.json"
     if calib.exists():
         rho = json.loads(calib.read_text())["rho"]["clean"]
-        cmds += [(f"brush_carried_avoid_{o}_s10", f"eval avoidance --task brush --checkpoint {c} --obstacle {o} --seed 10 "
+        cmds += [(f"brush_carried_avoid_{o}_s10", f"eval avoidance --placement slide --task brush --checkpoint {c} --obstacle {o} --seed 10 "
                                                   f"--episodes 20 --modes none,clean {CARRIED} --rho {rho:g} --json")
                  for o in TASK_OBSTACLES["brush"]]
     return cmds
@@ -155,7 +155,7 @@ def rho_wide() -> list[tuple[str, str]]:
     """The rho grid past 0.3 m for brush and tape_to_drawer, whose clean mode peaked at the first
     grid's edge: the same calibration seeds and obstacles, 0.3 repeated as the anchor (not written
     into the checkpoint)."""
-    return [(f"{t}_calibrate_wide", f"eval calibrate --task {t} --checkpoint {ckpt(t)} --obstacles {','.join(TASK_OBSTACLES[t])} "
+    return [(f"{t}_calibrate_wide", f"eval calibrate --placement slide --task {t} --checkpoint {ckpt(t)} --obstacles {','.join(TASK_OBSTACLES[t])} "
                                     f"--episodes 4 --rhos 0.3,0.5,1 --json") for t in ("brush", "tape_to_drawer")]
 
 
@@ -179,7 +179,7 @@ def q_sweep() -> list[tuple[str, str]]:
             continue  # the task group's calibration comes first (so --list shows these only after it ran)
         rho = json.loads(calib.read_text())["rho"]["clean"]
         for q, name in q_sweep_names(t):
-            cmds.append((name, f"eval calibrate --task {t} --checkpoint {ckpt(t)} --obstacles {','.join(TASK_OBSTACLES[t])} "
+            cmds.append((name, f"eval calibrate --placement slide --task {t} --checkpoint {ckpt(t)} --obstacles {','.join(TASK_OBSTACLES[t])} "
                          f"--episodes 4 --rhos {rho:g} --q-star {q:g} --json"))
     return cmds
 
@@ -187,7 +187,7 @@ def q_sweep() -> list[tuple[str, str]]:
 def last_step() -> list[tuple[str, str]]:
     """The last-step ablation where guidance measurably acts at the calibrated rho (brush and
     tape_to_drawer, Q* = 0.10 m): the same commands as the task groups', with --no-last-step."""
-    return [(f"{t}_avoid_{o}_no_last_step", f"eval avoidance --task {t} --checkpoint {ckpt(t)} --obstacle {o} "
+    return [(f"{t}_avoid_{o}_no_last_step", f"eval avoidance --placement slide --task {t} --checkpoint {ckpt(t)} --obstacle {o} "
                                             f"--episodes {AVOID_EPISODES} --modes none,noisy,clean --no-last-step --json")
             for t in ("brush", "tape_to_drawer") for o in TASK_OBSTACLES[t]]
 

@@ -97,9 +97,28 @@ def _per_mode(values: str | None, modes: list[str], name: str) -> list[float | N
     return [table.get(m) for m in modes]
 
 
+def _placement(args: argparse.Namespace) -> str:
+    """The placement rule: as given, else blocked where the task has a transfer to block, else slide."""
+    from sim.blocked_path import PLACEMENT_TASKS
+
+    if args.placement is not None:
+        return args.placement
+    return "blocked" if args.task in PLACEMENT_TASKS else "slide"
+
+
+def _blocked_only(args: argparse.Namespace) -> None:
+    from sim.blocked_path import PLACEMENT_TASKS
+
+    if args.obstacle_scale != 1.0:
+        raise CliError("--obstacle-scale applies to --placement slide; the blocked-path rule sizes low obstacles itself")
+    if args.task not in PLACEMENT_TASKS:
+        raise CliError(f"the blocked-path rule places obstacles on a grasp-to-place transfer, which {args.task!r} has not; "
+                       f"tasks: {', '.join(PLACEMENT_TASKS)} (or --placement slide, or --at x,y)")
+
+
 def _avoidance(args: argparse.Namespace) -> int:
     from sim import ObstacleRequest
-    from studio.evaluation import EvalSpec, avoidance_report
+    from studio.evaluation import EvalSpec, avoidance_report, blocked_spec
 
     ckpt = _check(args)
     modes = [m.strip() for m in args.modes.split(",") if m.strip()]
@@ -121,7 +140,15 @@ def _avoidance(args: argparse.Namespace) -> int:
     spec = EvalSpec(task=args.task, checkpoint=ckpt, camera=args.camera, obstacle=args.obstacle, at=at,
                     obstacle_scale=args.obstacle_scale, modes=tuple(modes), guidance=tuple(guidance))
     t0 = time.perf_counter()
-    doc = _run(avoidance_report, spec, args)
+    if at is None and _placement(args) == "blocked":
+        _blocked_only(args)
+        try:
+            spec, seeds, placement = blocked_spec(spec, args.obstacle, args.seed, args.episodes)
+            doc = avoidance_report(spec, seeds, workers=args.workers, placement=placement)
+        except ValueError as exc:
+            raise CliError(f"evaluation of {args.task} stopped: {exc}") from None
+    else:
+        doc = _run(avoidance_report, spec, args)
     doc["seconds"] = round(time.perf_counter() - t0, 1)
     lines = [f"{r['mode']:<6} success {r['success']:.0%}  collision-free {r['collision_free']:.0%}  both {r['success_and_collision_free']:.0%}" for r in doc["results"]]
     emit(args, doc, "\n".join(lines))
@@ -178,8 +205,11 @@ def _calibrate(args: argparse.Namespace) -> int:
     spec = EvalSpec(task=args.task, checkpoint=ckpt, camera=args.camera, obstacle_scale=args.obstacle_scale,
                     modes=tuple(modes), guidance=(common,))
     t0 = time.perf_counter()
+    placement = _placement(args)
+    if placement == "blocked":
+        _blocked_only(args)
     try:
-        doc = calibrate_report(spec, obstacles, rhos, seeds, workers=args.workers)
+        doc = calibrate_report(spec, obstacles, rhos, seeds, workers=args.workers, placement=placement)
     except ValueError as exc:
         raise CliError(f"calibration of {args.task} stopped: {exc}") from None
     doc["seconds"] = round(time.perf_counter() - t0, 1)
@@ -217,7 +247,8 @@ def register(commands, bench) -> None:
     a = sub.add_parser("avoidance", help="success and collisions per guidance mode, with an obstacle")
     _common(a)
     a.add_argument("--obstacle", required=True, help="a category (bottle, box, kettle, phone, laptop, ...) or an .obj/.stl path")
-    a.add_argument("--at", default=None, help="x,y of the obstacle (default: the workcell's placement rule)")
+    a.add_argument("--at", default=None, help="x,y of the obstacle (default: the --placement rule)")
+    _placement_arg(a)
     a.add_argument("--obstacle-scale", type=float, default=1.0, help="uniform scale of the obstacle")
     a.add_argument("--modes", default="none,noisy,clean")
     a.add_argument("--rho", default=None,
@@ -229,11 +260,20 @@ def register(commands, bench) -> None:
     _common(c, seed=500)
     c.add_argument("--obstacles", default="bottle,box,kettle,phone,laptop", help="categories or .obj/.stl paths, comma-separated")
     c.add_argument("--obstacle-scale", type=float, default=1.0, help="uniform scale of every obstacle")
+    _placement_arg(c)
     c.add_argument("--modes", default="noisy,clean", help="guided modes to calibrate")
     c.add_argument("--rhos", default="0.003,0.01,0.03,0.1", help="the rho grid, metres, comma-separated")
     c.add_argument("--write", action="store_true", help="record the best rho per mode in the checkpoint's config.json")
     _guidance_args(c)
     c.set_defaults(handler=_calibrate)
+
+
+def _placement_arg(a: argparse.ArgumentParser) -> None:
+    a.add_argument("--placement", choices=["blocked", "slide"], default=None,
+                   help="blocked (the default for pour, brush, tape_to_drawer): on the expert's transfer path, only "
+                        "scenes where the expert touches it and a detour does not, --episodes accepted scenes from "
+                        "--seed on; slide (the default for tasks without a transfer): the earlier rule, the path's "
+                        "midpoint slid 3 cm clear of the targets (the documents before the blocked-path scenes)")
 
 
 def _guidance_args(a: argparse.ArgumentParser) -> None:

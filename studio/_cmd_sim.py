@@ -98,6 +98,40 @@ def _expert(args: argparse.Namespace) -> int:
     return 0
 
 
+def _blocked(args: argparse.Namespace) -> int:
+    from sim import ObstacleRequest
+    from sim.blocked_path import PLACEMENT_TASKS, iter_scenes
+
+    if args.task not in PLACEMENT_TASKS:
+        raise CliError(f"the blocked-path rule needs a grasp-to-place transfer; tasks: {', '.join(PLACEMENT_TASKS)}")
+    obstacles = [o.strip() for o in args.obstacles.split(",") if o.strip()]
+    try:
+        for o in obstacles:
+            ObstacleRequest.parse(o)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    seeds = parse_seeds(args.seeds)
+    rows = []
+    for obstacle in obstacles:
+        verdicts = []
+        for verdict in iter_scenes(args.task, obstacle, seeds.start):
+            verdicts.append(verdict)
+            if not args.json:
+                print(f"{obstacle} seed {verdict.seed}: " + (f"accepted, detour {verdict.detour}" if verdict.accepted
+                                                             else f"rejected: {verdict.reason}"), flush=True)
+            if verdict.seed + 1 >= seeds.stop:
+                break
+        accepted = [v.seed for v in verdicts if v.accepted]
+        rows.append({"obstacle": obstacle, "seeds": [seeds.start, seeds.stop], "tried": len(verdicts),
+                     "accepted": len(accepted), "acceptance_rate": round(len(accepted) / len(verdicts), 4),
+                     "accepted_seeds": accepted, "scenes": [v.to_dict() for v in verdicts]})
+        if not args.json:
+            print(f"{args.task} / {obstacle}: {len(accepted)} of {len(verdicts)} scenes accepted: {accepted}")
+    if args.json:
+        emit(args, {"task": args.task, "rule": "blocked", "obstacles": rows})
+    return 0
+
+
 def _bench(args: argparse.Namespace) -> int:
     import numpy as np
 
@@ -186,6 +220,13 @@ def register(commands, bench) -> None:
     expert.add_argument("--gui", action="store_true", help="open pybullet's GUI (local debugging)")
     add_json_flag(expert)
     expert.set_defaults(handler=_expert)
+
+    blocked = sub.add_parser("blocked", help="which scenes accept an obstacle by the blocked-path rule, and why not")
+    blocked.add_argument("--task", required=True)
+    blocked.add_argument("--obstacles", default="bottle,box,kettle,phone,laptop", help="categories or .obj/.stl paths, comma-separated")
+    blocked.add_argument("--seeds", default="0:20", help="A:B (B exclusive) or one seed")
+    add_json_flag(blocked)
+    blocked.set_defaults(handler=_blocked)
 
     b = bench.add_parser("sim", help="control rate with and without rendering; expert success table")
     b.add_argument("--seeds", type=positive_int, default=50, help="seeds per task for the success table")

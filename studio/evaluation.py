@@ -37,6 +37,9 @@ class EvalSpec:
     modes: tuple[str, ...] = ("none",)
     guidance: tuple[dict[str, Any], ...] = ({},)  # per mode, GuidanceParams overrides
     max_steps: int | None = None
+    # Per seed, the obstacle request found by the blocked-path rule (sim/blocked_path.py);
+    # seeds not listed place the obstacle by ``at`` or the slide rule.
+    scenes: tuple[tuple[int, dict[str, Any]], ...] = ()
 
 
 def member_guidance(base: Any, calibrated: dict[str, float], modes: Sequence[str],
@@ -67,10 +70,11 @@ def _episode_chunk(spec: EvalSpec, seeds: Sequence[int]) -> list[list[dict[str, 
             envs.append(Env(spec.task, camera=spec.camera, **env_options(model.config)))
         loop = ClosedLoop(model, envs, guidance=params, record_history=False)
         obstacles = [ObstacleRequest.parse(spec.obstacle, spec.at, scale=spec.obstacle_scale)] if spec.obstacle else []
+        placed = {seed: [ObstacleRequest(**req)] for seed, req in spec.scenes}
         limit = spec.max_steps or envs[0].max_steps
         out = []
         for seed in seeds:
-            loop.reset(seed, obstacles=obstacles, perturb=spec.perturb, noise_seed=seed)
+            loop.reset(seed, obstacles=placed.get(seed, obstacles), perturb=spec.perturb, noise_seed=seed)
             figures = loop.run(limit)
             out.append([
                 {"seed": int(seed), "mode": m, "success": bool(f.success), "steps": f.step,
@@ -110,7 +114,26 @@ def success_report(spec: EvalSpec, seeds: Sequence[int], *, workers: int = 1) ->
     }
 
 
-def avoidance_report(spec: EvalSpec, seeds: Sequence[int], *, workers: int = 1) -> dict[str, Any]:
+def blocked_spec(spec: EvalSpec, obstacle: str, start: int, n: int) -> tuple[EvalSpec, list[int], dict[str, Any]]:
+    """``spec`` with ``obstacle`` placed by the blocked-path rule on the first ``n`` accepted
+    scenes from seed ``start``: the spec, those seeds, and the placement record for the report."""
+    from sim.blocked_path import accepted_scenes
+
+    accepted, rejected = accepted_scenes(spec.task, obstacle, start, n)
+    scenes = tuple((v.seed, v.request().to_dict()) for v in accepted)
+    record = {
+        "rule": "blocked",
+        "tried": len(accepted) + len(rejected),
+        "accepted": [v.to_dict() for v in accepted],
+        "rejected": [{"seed": v.seed, "reason": v.reason} for v in rejected],
+    }
+    return replace(spec, obstacle=obstacle, at=None, scenes=scenes), [v.seed for v in accepted], record
+
+
+def avoidance_report(spec: EvalSpec, seeds: Sequence[int], *, workers: int = 1,
+                     placement: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Per mode, success and collisions over ``seeds``; ``placement`` (from :func:`blocked_spec`)
+    is recorded in the report as the scenes' placement rule (default: the slide rule, or ``at``)."""
     from policy import GuidanceParams, calibrated_rho, read_checkpoint_config
 
     meta = read_checkpoint_config(spec.checkpoint)
@@ -129,26 +152,34 @@ def avoidance_report(spec: EvalSpec, seeds: Sequence[int], *, workers: int = 1) 
             "collision_free": sum(r["collision_free"] for r in recs) / n,
             "success_and_collision_free": sum(r["success"] and r["collision_free"] for r in recs) / n,
         })
+    rule = placement or {"rule": "at" if spec.at is not None else "slide"}
     return {"task": spec.task, "checkpoint": spec.checkpoint, "obstacle": spec.obstacle, "at": spec.at,
-            "obstacle_scale": spec.obstacle_scale, "seeds": [int(s) for s in seeds], "results": results,
-            "per_episode": per_seed}
+            "obstacle_scale": spec.obstacle_scale, "placement": rule, "seeds": [int(s) for s in seeds],
+            "results": results, "per_episode": per_seed}
 
 
 def calibrate_report(spec: EvalSpec, obstacles: Sequence[str], rhos: Sequence[float], seeds: Sequence[int],
-                     *, workers: int = 1) -> dict[str, Any]:
+                     *, workers: int = 1, placement: str = "slide") -> dict[str, Any]:
     """Each guided mode's best rho: success_and_collision_free over ``obstacles`` x ``seeds``.
 
     Every (mode, rho) pair is one member of the same batched closed loop, so the grid meets
     the same scenes and noise. Ties go to the smaller rho (the gentler push). ``spec.modes``
     are the guided modes to calibrate; ``spec.guidance`` holds one override dict for all.
+    ``placement`` ``blocked``: per obstacle, the first ``len(seeds)`` accepted blocked-path
+    scenes from ``seeds[0]`` on (the evaluation's rule on the calibration seeds).
     """
     members = [(m, float(r)) for m in spec.modes for r in rhos]
     common = spec.guidance[0] if spec.guidance else {}
     records: dict[str, list[dict[str, Any]]] = {f"{m}@{r:g}": [] for m, r in members}
+    used_seeds: dict[str, list[int]] = {}
     for obstacle in obstacles:
         sub = replace(spec, obstacle=obstacle, modes=tuple(m for m, _ in members),
                       guidance=tuple({**common, "rho": r} for _, r in members))
-        for recs in run_episodes(sub, seeds, workers=workers):
+        these = list(seeds)
+        if placement == "blocked":
+            sub, these, _ = blocked_spec(sub, obstacle, these[0], len(these))
+        used_seeds[obstacle] = these
+        for recs in run_episodes(sub, these, workers=workers):
             for (m, r), rec in zip(members, recs):
                 records[f"{m}@{r:g}"].append(rec)
 
@@ -163,7 +194,8 @@ def calibrate_report(spec: EvalSpec, obstacles: Sequence[str], rhos: Sequence[fl
         ranked = sorted(rhos, key=lambda r: (-table[f"{mode}@{float(r):g}"], r))
         best[mode] = float(ranked[0])
     return {"task": spec.task, "checkpoint": spec.checkpoint, "obstacles": list(obstacles),
-            "obstacle_scale": spec.obstacle_scale, "seeds": [int(s) for s in seeds], "grid": [float(r) for r in rhos],
+            "obstacle_scale": spec.obstacle_scale, "placement": placement, "seeds": [int(s) for s in seeds],
+            "seeds_per_obstacle": used_seeds, "grid": [float(r) for r in rhos],
             "guidance": common, "score": table, "rates": parts, "rho": best}
 
 
