@@ -1,5 +1,6 @@
-"""`lan-o3dp eval success|avoidance`: a checkpoint's success rate, and its obstacle
-avoidance per guidance mode, in the simulated workcell (see studio/evaluation.py)."""
+"""`lan-o3dp eval success|avoidance|calibrate|probe`: a checkpoint's success rate, its obstacle
+avoidance per guidance mode, rho calibration, and the spread guidance can act on, in the
+simulated workcell (see studio/evaluation.py and policy/probe.py)."""
 
 from __future__ import annotations
 
@@ -221,6 +222,46 @@ def _calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _probe(args: argparse.Namespace) -> int:
+    import numpy as np
+    import torch
+
+    from policy import load_model
+    from policy.probe import probe
+    from sim import Env
+    from studio.rollout import ClosedLoop, env_options
+
+    ckpt = _check(args)
+    if args.noise_seeds < 2:
+        raise CliError(f"--noise-seeds must be at least 2 (a spread needs two samples), got {args.noise_seeds}")
+    if not args.push > 0:
+        raise CliError(f"--push must be a positive distance in metres, got {args.push}")
+    torch.set_num_threads(2)
+    model = load_model(ckpt)
+    t0 = time.perf_counter()
+    scenes = []
+    with Env(args.task, camera=args.camera, **env_options(model.config)) as env:
+        loop = ClosedLoop(model, [env], guidance=[model.config.guidance.replace(mode="none")], record_history=False)
+        for seed in _seeds(args):
+            loop.reset(seed, noise_seed=seed)
+            loop.run(args.steps_before)
+            history = list(loop.sides[0].history)
+            obs = {k: np.stack([h[k] for h in history])[None] for k in history[0]}
+            result = probe(model, obs, seeds=args.noise_seeds, push=args.push, steps=model.config.guidance.steps)
+            scenes.append({"seed": seed, "control_step": loop.control_step, **result.to_dict()})
+    survival = np.mean([sc["survival"] for sc in scenes], axis=0)
+    doc = {"task": args.task, "checkpoint": ckpt, "steps_before": args.steps_before,
+           "spread_mm": round(float(np.mean([sc["spread_mm"] for sc in scenes])), 3),
+           "survival": [round(float(v), 4) for v in survival], "scenes": scenes,
+           "seconds": round(time.perf_counter() - t0, 1)}
+    text = [f"{args.task}: spread {doc['spread_mm']:.2f} mm over {args.noise_seeds} noise seeds "
+            f"(mean of {len(scenes)} scenes, after {args.steps_before} control steps)",
+            f"share of a {args.push * 100:.0f} cm push after denoising step i that reaches the output:"]
+    text += [f"  step {i:2d}: {v:.3f}" for i, v in enumerate(survival)]
+    emit(args, doc, "\n".join(text))
+    return 0
+
+
 def _common(p: argparse.ArgumentParser, seed: int = 0) -> None:
     from sim.camera import VIEWS
     from studio._cmd_sim import positive_int, seed_arg
@@ -255,6 +296,14 @@ def register(commands, bench) -> None:
                    help="metres: one value, or per mode as noisy=0.1,clean=0.02 (default: the checkpoint's calibrated rho per mode)")
     _guidance_args(a)
     a.set_defaults(handler=_avoidance)
+
+    pr = sub.add_parser("probe", help="the policy's spread over noise seeds and what survives of a push per denoising step")
+    _common(pr)
+    pr.set_defaults(episodes=4)
+    pr.add_argument("--steps-before", type=int, default=30, help="unguided control steps before the probed observation")
+    pr.add_argument("--noise-seeds", type=int, default=16, help="noise seeds for the spread")
+    pr.add_argument("--push", type=float, default=0.03, help="metres every waypoint is pushed (along x)")
+    pr.set_defaults(handler=_probe)
 
     c = sub.add_parser("calibrate", help="each guided mode's best rho on calibration seeds; --write records it in the checkpoint")
     _common(c, seed=500)

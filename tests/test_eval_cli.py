@@ -1,4 +1,4 @@
-"""`lan-o3dp eval success|avoidance`: the JSON contract, per-mode rows, and clear errors.
+"""`lan-o3dp eval success|avoidance|calibrate|probe`: the JSON contract, per-mode rows, and clear errors.
 
 The checkpoint is an untrained model whose normalisers are fitted to two scripted
 reach_target episodes: it exercises the real closed loop (simulator, clouds, batched
@@ -50,6 +50,20 @@ def test_eval_success_reports_every_seeded_episode(checkpoint):
     assert [e["seed"] for e in doc["per_episode"]] == [7, 8]
     assert 0.0 <= doc["success_rate"] <= 1.0
     assert doc["success_rate"] == np.mean([e["success"] for e in doc["per_episode"]])
+
+
+def test_eval_probe_reports_spread_and_push_survival_per_denoising_step(checkpoint):
+    out = run("probe", "--task", "reach_target", "--checkpoint", checkpoint, "--episodes", "1", "--steps-before", "3",
+              "--noise-seeds", "4", "--json")
+    assert out.returncode == 0, out.stderr[-2000:]
+    doc = json.loads(out.stdout)
+    steps = policy.load_model(checkpoint).config.guidance.steps
+    assert len(doc["survival"]) == steps and doc["scenes"][0]["seed"] == 0
+    # A push after the last step is the output's own displacement: all of it survives.
+    assert doc["survival"][-1] == pytest.approx(1.0, abs=1e-3)
+    assert doc["spread_mm"] > 0  # an untrained policy's samples differ between noise seeds
+    bad = run("probe", "--task", "reach_target", "--checkpoint", checkpoint, "--noise-seeds", "1", "--json")
+    assert bad.returncode == 2 and "--noise-seeds" in json.loads(bad.stdout)["error"]
 
 
 def test_eval_avoidance_gives_one_row_per_mode_on_the_same_scene(checkpoint):
