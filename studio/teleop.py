@@ -189,6 +189,7 @@ class TeleopController:
             self._gripper_closed = bool(self.env.robot.gripper_closed)
             self._owner: str | None = None
             self._owner_time = -math.inf
+        self._last_tick = -math.inf  # clock time of the last control tick (the watchdog's interval)
         self._closed = self._gripper_closed
         self._publish(moving=False)
 
@@ -209,6 +210,10 @@ class TeleopController:
     def twist(self, linear: Any, angular: Any, *, source: str) -> None:
         """Command a normalised twist (components in [-1, 1]) for the next 200 ms."""
         v = _shape(np.concatenate([np.asarray(linear, float), np.asarray(angular, float)]), self.limits.deadzone)
+        for part in (v[:3], v[3:]):  # the limits bound the speed, not each axis: a diagonal is no faster
+            norm = float(np.linalg.norm(part))
+            if norm > 1.0:
+                part /= norm
         now = self._clock()
         with self._inputs:
             if not np.any(v):
@@ -305,9 +310,15 @@ class TeleopController:
     def _next_target(self, now: float, dt: float) -> tuple[bool, str | None]:
         """Advance the commanded pose by one tick of input; returns (moving, driver)."""
         lim = self.limits
+        # The watchdog: a twist drives the target for watchdog_s after the message that carried
+        # it, to the millisecond, however the ticks fall: this tick integrates only the part of
+        # its interval before that deadline.
+        start = self._last_tick if math.isfinite(self._last_tick) else now - dt
+        self._last_tick = now
         with self._inputs:
-            if now - self._twist_time > lim.watchdog_s:
-                self._twist = np.zeros(6)  # the watchdog: the stream stopped
+            active = float(np.clip(min(now, self._twist_time + lim.watchdog_s) - start, 0.0, dt))
+            if active <= 0.0:
+                self._twist = np.zeros(6)  # the stream stopped
             twist, goal, owner = self._twist.copy(), self._goal, self._owner
             closed = self._gripper_closed
         self._closed = closed
@@ -325,8 +336,8 @@ class TeleopController:
                         self._goal = None
             moving = True
         else:
-            self._pos = self._pos + twist[:3] * lim.max_linear * dt
-            self._rot = Rotation.from_rotvec(twist[3:] * lim.max_angular * dt) * self._rot
+            self._pos = self._pos + twist[:3] * lim.max_linear * active
+            self._rot = Rotation.from_rotvec(twist[3:] * lim.max_angular * active) * self._rot
             moving = bool(np.any(twist))
         self._pos = np.clip(self._pos, WORKSPACE_LOW, WORKSPACE_HIGH)
         measured = np.asarray(self._obs.robot.ee_position, float)

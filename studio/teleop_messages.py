@@ -19,8 +19,9 @@ from typing import Annotated, Any, Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
-# Normalised twist component: finite, in [-1, 1].
-Unit = Annotated[float, Field(ge=-1.0, le=1.0, allow_inf_nan=False)]
+# Normalised twist component: a JSON number (not a string or a boolean), finite, in [-1, 1].
+Unit = Annotated[float, Field(ge=-1.0, le=1.0, allow_inf_nan=False, strict=True)]
+MAX_SEED = 2**32 - 1
 Vec3 = tuple[Unit, Unit, Unit]
 
 
@@ -57,7 +58,7 @@ class ResetMessage(_Message):
     """A new scene: ``seed`` (default: the next one) and optionally another ``task``."""
 
     type: Literal["reset"]
-    seed: Annotated[int, Field(ge=0)] | None = None
+    seed: Annotated[int, Field(ge=0, le=MAX_SEED, strict=True)] | None = None
     task: str | None = None
 
 
@@ -132,6 +133,10 @@ def parse_client_message(raw: str | bytes | dict[str, Any]) -> TwistMessage | Gr
             raw = json.loads(raw)
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise MessageError(f"a message must be a JSON object, got text that is not JSON ({exc})") from None
+        except RecursionError:
+            raise MessageError("a message must be a flat JSON object; this one nests too deeply to read") from None
+        except ValueError as exc:  # e.g. an integer of more than 4300 digits
+            raise MessageError(f"a message must be a JSON object of ordinary numbers and strings ({exc})") from None
     if not isinstance(raw, dict):
         raise MessageError(f"a message must be a JSON object with a 'type', got {type(raw).__name__}")
     kind = raw.get("type")

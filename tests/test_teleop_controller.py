@@ -52,8 +52,9 @@ def test_linear_and_angular_speed_limits(rig):
     assert turn.as_rotvec() == pytest.approx([0, 0, 0.6], abs=1e-6)  # 1 s at 0.6 rad/s about z
     clock.t += 1.0
     for _ in range(5):
-        controller.tick()  # let the arm catch up
-    assert s1["ee_target"][2] == pytest.approx(controller.state_message()["ee_position"][2], abs=0.01)
+        controller.tick()  # let the arm catch up (the last twist still drives its 200 ms first)
+    s2 = controller.state_message()
+    assert s2["ee_target"][2] == pytest.approx(s2["ee_position"][2], abs=0.01)
 
 
 def test_deadzone_and_rescaling(rig):
@@ -74,12 +75,45 @@ def test_watchdog_stops_the_target_when_twists_stop(rig):
     clock.t += 0.1
     controller.tick()
     x1 = controller.state_message()["ee_target"][0]
-    clock.t += 0.15  # 250 ms since the twist: stale
+    clock.t += 0.15  # 250 ms since the twist: this tick drives only to the 200 ms deadline
     controller.tick()
+    x2 = controller.state_message()["ee_target"][0]
+    assert x2 - x1 == pytest.approx(0.1 * 0.25, abs=1e-6)  # 100 -> 200 ms at 0.25 m/s, not to 250 ms
     clock.t += 0.1
     controller.tick()
-    assert controller.state_message()["ee_target"][0] == x1
+    assert controller.state_message()["ee_target"][0] == x2
     assert not controller.state_message()["moving"]
+
+
+def test_a_diagonal_twist_is_no_faster_than_the_speed_limit(rig):
+    controller, clock = rig
+    controller.reset(0)
+    s0 = controller.state_message()
+    drive(controller, clock, linear=(1, 1, 1), angular=(1, 1, 1), ticks=4)
+    s1 = controller.state_message()
+    moved = np.linalg.norm(np.subtract(s1["ee_target"], s0["ee_target"]))
+    assert moved == pytest.approx(4 * 0.1 * 0.25, abs=1e-6)  # 0.25 m/s along the diagonal, not 0.43
+    turn = Rotation.from_quat(s1["ee_quaternion"]) * Rotation.from_quat(s0["ee_quaternion"]).inv()
+    assert turn.magnitude() == pytest.approx(4 * 0.1 * 0.6, abs=1e-6)
+
+
+@pytest.mark.parametrize("message, says", [
+    ('{"type": "twist", "linear": ["1", 0, 0]}', "linear"),
+    ('{"type": "twist", "linear": [true, 0, 0]}', "linear"),
+    ('{"type": "reset", "seed": ' + "9" * 4400 + "}", "ordinary numbers"),
+    ('{"type": "reset", "seed": 99999999999}', "seed"),
+    ("[" * 3000 + "]" * 3000, "nests too deeply"),
+])
+def test_bad_frames_get_an_error_and_move_nothing(rig, message, says):
+    controller, clock = rig
+    controller.reset(0)
+    before = controller.state_message()
+    reply = controller.handle_message(message, source="a")
+    assert reply["type"] == "error" and says in reply["error"], reply
+    clock.t += 0.1
+    controller.tick()
+    assert controller.state_message()["ee_target"] == before["ee_target"]
+    assert controller.state_message()["seed"] == before["seed"]
 
 
 def test_one_driver_at_a_time(rig):
