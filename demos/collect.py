@@ -51,6 +51,7 @@ class CollectReport:
             "steps": self.steps,
             "seconds": round(self.seconds, 3),
             "recovered": self.recovered,
+            "skipped_seeds": self.skipped,
         }
 
 
@@ -108,13 +109,14 @@ def collect(
         task: a task name of ``sim.tasks``.
         episodes: successful episodes to add.
         out: the store (created if missing; appended to otherwise).
-        seed: first seed; seeds ``seed, seed + 1, ...`` give the variations.
+        seed: first seed; seeds ``seed, seed + 1, ...`` give the variations (seeds of ``task``
+            already in the store are skipped: a restarted collection resumes).
         camera: camera view the observations are rendered from.
         n_points: N, points per object-centric cloud.
         scene_cloud: also record the cropped scene cloud (``--obs scene`` training).
         style: the expert's variation (``sim.experts.STYLES``): ``human`` (a teleoperator's
             spread of paths, speeds and corrections) or ``scripted`` (the task's one path).
-        max_attempts: give up after this many seeds (default ``2 * episodes + 10``).
+        max_attempts: give up after running this many seeds (default ``2 * episodes + 10``).
         progress: a tqdm bar on stderr.
         on_episode: called with (index in store, seed) after each commit.
     """
@@ -124,6 +126,8 @@ def collect(
 
     if episodes < 1:
         raise ValueError(f"episodes must be at least 1, got {episodes}")
+    if max_attempts is not None and max_attempts < 1:
+        raise ValueError(f"max_attempts must be at least 1, got {max_attempts}")
     attempts = max_attempts if max_attempts is not None else 2 * episodes + 10
     t0 = time.perf_counter()
     env = Env(task, camera=camera, n_points=n_points, scene_cloud=scene_cloud)
@@ -131,8 +135,16 @@ def collect(
         report = CollectReport(path=str(store.path), task=task, recovered=store.recovered)
         width = store.keys.get(SIM_STATE, [0, None])[1] if len(store) else None
         bar = tqdm(total=episodes, desc=f"collect {task}", unit="ep", file=sys.stderr, disable=not progress)
-        s = seed
-        while len(report.kept) < episodes and s < seed + attempts:
+        # A restarted collection resumes: seeds this task already has in the store are skipped
+        # (and cost no attempt), so the store never holds one scene twice.
+        stored = {int(r["seed"]) for r in store.records() if r.get("task") == task and r.get("seed") is not None}
+        report.skipped = sorted(x for x in stored if x >= seed)
+        s, tried = seed, 0
+        while len(report.kept) < episodes and tried < attempts:
+            if s in stored:
+                s += 1
+                continue
+            tried += 1
             recorder, scene, reason = run_expert_episode(env, s, style)
             if reason is None:
                 state_dim = recorder.sim_state_dim

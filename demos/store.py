@@ -308,7 +308,22 @@ class DemoStore:
             "tasks": tasks,
             "sources": sources,
             "keys": self.keys,
+            "uncommitted_rows": self.uncommitted_rows(),
         }
+
+    def uncommitted_rows(self) -> dict[str, int]:
+        """Rows past ``episode_ends[-1]`` per data key: a write killed before it committed
+        (SIGKILL, power loss). Peers' readers refuse such a store until ``demos repair``
+        (or the next writer) cuts them."""
+        t = self.n_steps
+        return {name: int(arr.shape[0] - t) for name, arr in self._data().arrays() if arr.shape[0] > t}
+
+    def repair(self) -> str | None:
+        """Cut an uncommitted tail (writable stores); returns what was discarded, or None."""
+        self._check_writable()
+        note = self._recover()
+        self._dirty = False
+        return note
 
     def _data(self) -> zarr.Group:
         return self._root[DATA]  # type: ignore[return-value]
@@ -372,11 +387,23 @@ class DemoStore:
         try:
             yield
         except OSError as exc:
-            self._dirty = True
+            self._repair_after_failure()
             raise StoreError(self.path, f"could not {what} ({exc.strerror or exc}); nothing was committed") from None
         except BaseException:
-            self._dirty = True
+            self._repair_after_failure()
             raise
+
+    def _repair_after_failure(self) -> None:
+        """Cut a failed write's tail at once, so peers' readers (diffusion_policy's ReplayBuffer
+        asserts every data array is as long as ``episode_ends[-1]``) open the store meanwhile.
+        Cutting writes only metadata, which succeeds where a full disk or a file-size limit
+        stopped the chunks; if even that fails, the next write repairs it."""
+        self._dirty = True
+        try:
+            self._recover()
+            self._dirty = False
+        except Exception:
+            pass
 
     def _check_episode(self, data: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         if not data:

@@ -4,6 +4,7 @@
     lan-o3dp demos info demos/pick.zarr --json
     lan-o3dp demos replay demos/pick.zarr --episode 3 [--render --camera left --points 512 --out other.zarr]
     lan-o3dp demos delete demos/pick.zarr --episode 3
+    lan-o3dp demos repair demos/pick.zarr   # cut the tail a killed write left (info warns of one)
 
 ``replay`` exits 1 when the replayed episode does not succeed again.
 """
@@ -40,6 +41,10 @@ def _collect(args: argparse.Namespace) -> int:
         raise CliError(f"--seed must be a non-negative integer, got {args.seed}")
     if args.points < 1:
         raise CliError(f"--points must be positive, got {args.points}")
+    if args.max_attempts is not None and args.max_attempts < 1:
+        raise CliError(f"--max-attempts must be at least 1, got {args.max_attempts}")
+    if not str(args.out).strip() or str(args.out) == ".":
+        raise CliError(f"--out must name a store, e.g. runs/demos/{args.task}.zarr; got {str(args.out)!r}")
     try:
         report = collect(
             args.task, args.episodes, args.out, seed=args.seed, camera=args.camera, n_points=args.points,
@@ -61,6 +66,18 @@ def _collect(args: argparse.Namespace) -> int:
     return 0 if len(report.kept) == args.episodes else 1
 
 
+def _repair(args: argparse.Namespace) -> int:
+    store = _open(args.path, "a")  # opening as the writer cuts the tail (the store's recovery)
+    try:
+        note = store.recovered
+        doc = {"path": str(store.path), "episodes": len(store), "steps": store.n_steps, "discarded": note}
+    finally:
+        store.close()
+    emit(args, doc, f"{doc['path']}: " + (f"discarded {note}" if note else "nothing to repair")
+         + f"; {doc['episodes']} episodes, {doc['steps']} steps committed")
+    return 0
+
+
 def _open(path: str, mode: str = "r") -> Any:
     from demos.store import DemoStore
 
@@ -70,12 +87,20 @@ def _open(path: str, mode: str = "r") -> Any:
         raise CliError(str(exc)) from None
 
 
+def _tail_note(doc: dict[str, Any], path: str) -> str:
+    if not doc.get("uncommitted_rows"):
+        return ""
+    rows = max(doc["uncommitted_rows"].values())
+    return (f"\nwarning: {rows} uncommitted rows past the last episode (a write was killed); diffusion_policy's and "
+            f"DP3's readers refuse the store until `lan-o3dp demos repair {path}` cuts them (nothing committed is lost)")
+
+
 def _info(args: argparse.Namespace) -> int:
     store = _open(args.path)
     doc = store.info()
     keys = "\n".join(f"  {name:18s} {tuple(shape)}" for name, shape in doc["keys"].items())
     text = (f"{doc['path']}: {doc['episodes']} episodes, {doc['steps']} steps\n"
-            f"tasks: {doc['tasks']}\nsources: {doc['sources']}\nkeys:\n{keys}")
+            f"tasks: {doc['tasks']}\nsources: {doc['sources']}\nkeys:\n{keys}" + _tail_note(doc, args.path))
     emit(args, doc, text)
     return 0
 
@@ -155,6 +180,11 @@ def register(commands: argparse._SubParsersAction, bench: argparse._SubParsersAc
     p.add_argument("path", help="store path")
     add_json_flag(p)
     p.set_defaults(handler=_info)
+
+    p = sub.add_parser("repair", help="cut the uncommitted rows a killed write left, so every reader opens the store")
+    p.add_argument("path", help="store path")
+    add_json_flag(p)
+    p.set_defaults(handler=_repair)
 
     p = sub.add_parser("replay", help="replay an episode's actions in simulation and check success")
     p.add_argument("path", help="store path")

@@ -210,3 +210,23 @@ def test_rgb_baseline_trains_on_resized_images_and_evaluates_at_their_size(store
     err = json.loads(run_cli("train", "--task", TASK, "--demos", store_path, "--out", run, "--obs", "rgb",
                              "--image-size", 160, "--json", expect=2).stdout)
     assert "shrinks the stored 120x120 images; give at most 120, got 160" in err["error"]
+
+
+def test_a_restarted_collection_resumes_at_the_next_new_seed(store_path: Path, tmp_path: Path) -> None:
+    path = tmp_path / "resumed.zarr"
+    shutil.copytree(store_path, path)  # seeds 3 and 4 are in it
+    doc = json.loads(run_cli("demos", "collect", "--task", TASK, "--episodes", 2, "--out", path,
+                             "--seed", 3, "--json", "--no-progress").stdout)
+    assert doc["skipped_seeds"] == [3, 4] and doc["kept_seeds"][0] >= 5
+    seeds = [r["seed"] for r in DemoStore.open(path).records()]
+    assert len(seeds) == 4 and len(set(seeds)) == 4, seeds
+
+
+@pytest.mark.parametrize("args, says", [
+    (("--out", ""), "--out must name a store"),
+    (("--out", "x.zarr", "--max-attempts", "-1"), "--max-attempts must be at least 1"),
+])
+def test_collect_refuses_an_empty_out_and_a_negative_attempt_budget(tmp_path: Path, args, says) -> None:
+    proc = run_cli("demos", "collect", "--task", TASK, "--episodes", 1, *args, "--json", expect=2)
+    assert says in json.loads(proc.stdout)["error"]
+    assert not (ROOT / "x.zarr").exists()

@@ -453,3 +453,38 @@ def test_second_writer_is_refused_and_the_lock_dies_with_its_holder(tmp_path: Pa
         holder.wait()
     with DemoStore.open(path, "a") as store:
         assert store.writable and len(store) == 1
+
+
+def test_a_write_cut_by_the_file_size_limit_leaves_a_store_every_reader_opens(tmp_path: Path) -> None:
+    """`ulimit -f` makes a chunk write fail (Python ignores SIGXFSZ): the writer cuts its own
+    tail at once, so data/* stays as long as episode_ends[-1] with no further command."""
+    import resource
+
+    path = tmp_path / "demos.zarr"
+    build(path, [0, 1])
+    limit = 64 * 1024  # bytes per file: the next appends outgrow a chunk file
+
+    def cap() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+    code = WRITER.format(root=str(ROOT), tests=str(ROOT / "tests"), path=str(path), hold=False)
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, preexec_fn=cap, timeout=120)
+    assert proc.returncode != 0 and "could not append" in proc.stderr, proc.stderr[-2000:]
+    ends, lengths = disk_lengths(path)
+    assert len(ends) >= 2 and set(lengths.values()) == {ends[-1]}, (ends[-1], lengths)
+    assert DemoStore.open(path).info()["uncommitted_rows"] == {}
+
+
+def test_info_names_a_killed_writers_tail_and_repair_cuts_it(tmp_path: Path) -> None:
+    path = tmp_path / "demos.zarr"
+    build(path, [0, 1])
+    root = zarr.open_group(str(path), mode="r+", zarr_format=2)
+    action = root["data/action"]
+    action.resize((action.shape[0] + 5, *action.shape[1:]))  # what a SIGKILL between steps 1 and 4 leaves
+    cli = [sys.executable, "-m", "studio", "demos"]
+    info = subprocess.run([*cli, "info", str(path)], capture_output=True, text=True, timeout=120)
+    assert info.returncode == 0 and "5 uncommitted rows" in info.stdout and "demos repair" in info.stdout, info.stdout
+    fixed = subprocess.run([*cli, "repair", str(path), "--json"], capture_output=True, text=True, timeout=120)
+    assert fixed.returncode == 0 and "uncommitted rows" in json.loads(fixed.stdout)["discarded"], fixed.stdout
+    ends, lengths = disk_lengths(path)
+    assert set(lengths.values()) == {ends[-1]} and len(DemoStore.open(path)) == 2
