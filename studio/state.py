@@ -169,11 +169,33 @@ class StudioState:
         self._capture()
 
     def _capture(self) -> None:
-        """Publish a new :class:`Frame` (call with the lock held)."""
+        """Publish a new :class:`Frame` and state document (call with the lock held)."""
         self._frame_seq += 1
         self.frame = Frame(self._frame_seq, time.perf_counter(), self.version,
                            [capture_side(s) for s in self.loop.sides], self.loop.last_inference,
                            self._inference_seq, self.loop.sides[0].env.camera)
+        self._publish_state()
+
+    def _publish_state(self) -> None:
+        """The state document readers get (call with the lock held): built here, after each
+        step, reset and guidance change, so a reader never waits for the sampler."""
+        inf = self.loop.last_inference
+        self._state_doc = {
+            "task": self.task,
+            "seed": self.seed,
+            "policy": self.source.label,
+            "untrained": self.source.untrained,
+            "control_step": self.loop.control_step,
+            "sim_time": round(self.loop.sim_time, 3),
+            "inferences": self.loop.n_inferences,
+            "last_inference_s": None if inf is None else round(inf.wall_s, 4),
+            "last_guidance": None if inf is None else [g.to_dict() for g in inf.guidance],
+            "done": self.loop.done,
+            "sides": [
+                {"label": label, "guidance": side.guidance.to_dict(), **side.figures.to_dict()}
+                for label, side in zip(SIDE_LABELS, self.loop.sides)
+            ],
+        }
 
     @property
     def task(self) -> str:
@@ -202,6 +224,7 @@ class StudioState:
             other = self.loop.sides[1].guidance
             self.loop.set_guidance(1, other.replace(scheduler=params.scheduler, steps=params.steps))
             self.guidance_version += 1
+            self._publish_state()
         self.notify("guidance")
 
     def set_compare_guidance(self, params: GuidanceParams) -> None:
@@ -209,6 +232,7 @@ class StudioState:
         with self.lock:
             self.loop.set_guidance(1, params.replace(scheduler=self.guidance.scheduler, steps=self.guidance.steps))
             self.guidance_version += 1
+            self._publish_state()
         self.notify("guidance")
 
     # ----- scene -----
@@ -362,25 +386,11 @@ class StudioState:
         return infos
 
     def snapshot(self) -> dict[str, Any]:
-        """``GET /api/rollouts/state``: per side the step, collisions, clearance and success."""
-        with self.lock:
-            inf = self.loop.last_inference
-            return {
-                "task": self.task,
-                "seed": self.seed,
-                "policy": self.source.label,
-                "untrained": self.source.untrained,
-                "control_step": self.loop.control_step,
-                "sim_time": round(self.loop.sim_time, 3),
-                "inferences": self.loop.n_inferences,
-                "last_inference_s": None if inf is None else round(inf.wall_s, 4),
-                "last_guidance": None if inf is None else [g.to_dict() for g in inf.guidance],
-                "done": self.loop.done,
-                "sides": [
-                    {"label": label, "guidance": side.guidance.to_dict(), **side.figures.to_dict()}
-                    for label, side in zip(SIDE_LABELS, self.loop.sides)
-                ],
-            }
+        """``GET /api/rollouts/state``: per side the step, collisions, clearance and success.
+
+        The document published after the last step (or reset, or guidance change): no lock,
+        so it answers at once while an inference runs."""
+        return dict(self._state_doc)
 
 
 class Runner:

@@ -311,3 +311,30 @@ def test_uvicorn_access_log_never_prints_the_token(studio, capfd) -> None:
     out, err = capfd.readouterr()
     assert "/api/health?token=REDACTED&x=1" in out + err, "the access log line is missing"
     assert TOKEN not in out + err
+
+
+def test_state_reads_never_wait_for_the_sampler(http, studio) -> None:
+    """Reads come from the document published after the last step: while the state's lock is
+    held (as it is for a whole inference), GET /api/rollouts/state and /api/health answer."""
+    import threading
+
+    held, release = threading.Event(), threading.Event()
+
+    def inference() -> None:
+        with studio.state.lock:
+            held.set()
+            release.wait(30)
+
+    sampler = threading.Thread(target=inference)
+    sampler.start()
+    try:
+        assert held.wait(10)
+        answers: list[int] = []
+        reader = threading.Thread(target=lambda: answers.extend(
+            [http.get("/api/rollouts/state").status_code, http.get("/api/health").status_code]))
+        reader.start()
+        reader.join(20)
+        assert answers == [200, 200], "a read waited for the lock the sampler holds"
+    finally:
+        release.set()
+        sampler.join()
