@@ -229,6 +229,56 @@ def rgb_baseline() -> list[tuple[str, str]]:
     return [c for t in ("pour", "brush", "bottle_upright", "tape_to_drawer") for c in variant(t, "rgb", RGB)]
 
 
+# Issue 18: blocked-path scenes (sim/blocked_path.py, the default placement) and demonstrations
+# with a human's spread (sim/experts.py, the default style). Evaluation scenes are the first ten
+# accepted from seed 40, calibration scenes the first three per obstacle accepted from seed 500.
+BLOCKED_EVAL_SEED = 40
+BLOCKED_SETTINGS = {"pour": ("bottle",), "brush": ("kettle",)}  # the two settings measured so far
+# Two runs trained side by side, one thread each; 60 epochs (about 2,200 optimiser steps on
+# pour's 40 episodes) where the shipped runs had 80, to fit the two in an hour here.
+HUMAN_EPOCHS = {"pour": 60, "brush": 60}
+TRAIN_1 = TRAIN.replace("--threads 2", "--threads 1")
+
+
+def blocked_scripted() -> list[tuple[str, str]]:
+    """The shipped (scripted-demonstration) policies on the blocked-path scenes, at the rho
+    calibrated on the slide scenes: the scenes' effect alone."""
+    return [(f"{t}_blocked_scripted_avoid_{o}",
+             f"eval avoidance --task {t} --checkpoint studio/checkpoints/{t} --obstacle {o} "
+             f"--seed {BLOCKED_EVAL_SEED} --episodes {AVOID_EPISODES} --modes none,noisy,clean --json")
+            for t, obstacles in BLOCKED_SETTINGS.items() for o in obstacles]
+
+
+def blocked_human(task: str) -> list[tuple[str, str]]:
+    """Collect with the human style, train, then success, probe, calibration and avoidance on the
+    blocked-path scenes (the probe of the scripted policy beside it)."""
+    run, store = f"runs/train/{task}_human", f"runs/demos/{task}_human.zarr"
+    c = f"{run}/checkpoint"
+    cmds = [
+        (f"collect_{task}_human", f"demos collect --task {task} --episodes 40 --seed 1000 --out {store} --style human "
+                                  "--no-progress --json"),
+        (f"train_{task}_human", " ".join(f"train --task {task} --demos {store} --out {run} --epochs {HUMAN_EPOCHS[task]} "
+                                         f"--prediction sample {TRAIN_1}".split())),
+        (f"{task}_human_success", f"eval success --task {task} --checkpoint {c} --episodes {EVAL_EPISODES} --json"),
+        (f"{task}_probe", f"eval probe --task {task} --checkpoint studio/checkpoints/{task} --json"),
+        (f"{task}_human_probe", f"eval probe --task {task} --checkpoint {c} --json"),
+        (f"{task}_human_calibrate", f"eval calibrate --task {task} --checkpoint {c} --obstacles bottle,kettle "
+                                    f"--episodes 3 --rhos {RHO_GRID} --write --json"),
+    ]
+    if (OUT / f"{task}_human_calibrate.json").exists():  # avoidance uses the calibrated rho
+        cmds += [(f"{task}_human_blocked_avoid_{o}", f"eval avoidance --task {task} --checkpoint {c} --obstacle {o} "
+                                                     f"--seed {BLOCKED_EVAL_SEED} --episodes {AVOID_EPISODES} "
+                                                     "--modes none,noisy,clean --json")
+                 for o in BLOCKED_SETTINGS[task]]
+    return cmds
+
+
+def blocked_acceptance() -> list[tuple[str, str]]:
+    """Which scenes accept each task's obstacles, seeds 0-59 (the evaluation's seeds 40+ among them)."""
+    return [(f"{t}_blocked_scenes", f"sim blocked --task {t} --obstacles {','.join(TASK_OBSTACLES[t])} --seeds 0:60 --json")
+            for t in ("pour", "brush", "tape_to_drawer")]
+
+
 GROUPS = {
     "pour": lambda: task_group("pour", TASK_OBSTACLES["pour"]),
     "pour_generalisation": pour_generalisation,
@@ -252,6 +302,10 @@ GROUPS = {
     "per_waypoint": lambda: [c for t in ("pour", "brush", "tape_to_drawer") for c in per_waypoint(t)],
     "per_waypoint_pour": lambda: per_waypoint("pour"),
     "brush_more": brush_more,
+    "blocked_scripted": blocked_scripted,
+    "blocked_pour": lambda: blocked_human("pour"),
+    "blocked_brush": lambda: blocked_human("brush"),
+    "blocked_acceptance": blocked_acceptance,
 }
 
 
