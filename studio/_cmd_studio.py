@@ -30,7 +30,14 @@ def _studio(args: argparse.Namespace) -> int:
         raise CliError(f"--port and --api-port must differ, both are {args.port}")
     from studio.app import Studio
 
-    studio = Studio(args.task, host=args.host, port=args.port, api_port=args.api_port)
+    from studio.api import make_token, weak_token_reason
+    from studio.app import LOCALHOSTS
+
+    token = make_token()
+    weak = weak_token_reason(token, args.host, LOCALHOSTS)
+    if weak:
+        raise CliError(weak)
+    studio = Studio(args.task, host=args.host, port=args.port, api_port=args.api_port, token=token)
     print(studio.banner(), flush=True)
     studio.serve_forever()
     return 0

@@ -108,8 +108,21 @@ def token_matches(given: str | None, token: str) -> bool:
     return bool(given) and secrets.compare_digest(str(given).encode(), token.encode())
 
 
+MIN_NETWORK_TOKEN = 16  # characters a token must have when the studio listens beyond loopback
+
+
+def weak_token_reason(token: str, host: str, localhosts: tuple[str, ...]) -> str | None:
+    """Why ``token`` must not guard a studio bound to ``host`` (None when it may)."""
+    if host in localhosts or len(token) >= MIN_NETWORK_TOKEN:
+        return None
+    return (f"the control token has {len(token)} characters; bound to {host} it must have at least "
+            f"{MIN_NETWORK_TOKEN} (unset {TOKEN_ENV} for a generated one, or bind to 127.0.0.1)")
+
+
 def make_check_token(token: str):
-    """``check_token(request_or_websocket_or_str) -> bool``: Bearer header, ``?token=``, or the token itself."""
+    """``check_token(request_or_websocket_or_str) -> bool``: the Bearer header, ``?token=`` on a
+    WebSocket handshake only (browsers cannot set its headers), or the token itself. Plain HTTP
+    routes take the header alone, so the token stays out of URLs, logs and history."""
 
     def check_token(conn: Any) -> bool:
         if conn is None or isinstance(conn, str):
@@ -117,33 +130,72 @@ def make_check_token(token: str):
         header = conn.headers.get("authorization", "")
         if header.lower().startswith("bearer ") and token_matches(header[7:].strip(), token):
             return True
-        return token_matches(conn.query_params.get("token"), token)
+        if conn.scope.get("type") == "websocket":
+            return token_matches(conn.query_params.get("token"), token)
+        return False
 
     return check_token
 
 
+class FailureLimiter:
+    """Wrong tokens per client address: after ``burst`` failures within ``window`` seconds the
+    client is refused (429) until the window has passed, so guessing runs at a few tries a second."""
+
+    def __init__(self, burst: int = 10, window: float = 10.0) -> None:
+        import collections
+        import threading
+        import time
+
+        self.burst, self.window, self._clock = burst, window, time.monotonic
+        self._failures: dict[str, collections.deque] = collections.defaultdict(collections.deque)
+        self._lock = threading.Lock()
+
+    def _recent(self, client: str, now: float):
+        q = self._failures[client]
+        while q and now - q[0] > self.window:
+            q.popleft()
+        return q
+
+    def blocked(self, client: str) -> bool:
+        with self._lock:
+            return len(self._recent(client, self._clock())) >= self.burst
+
+    def failed(self, client: str) -> None:
+        with self._lock:
+            now = self._clock()
+            self._recent(client, now).append(now)
+
+
 class RedactTokens(logging.Filter):
-    """Removes ``token=...`` from log records (uvicorn's access log prints query strings)."""
+    """Removes ``token=...`` and, when given, the token's value wherever it appears from log
+    records (uvicorn's access log prints query strings: ``?t=TOKEN`` as well as ``?token=``)."""
 
     PATTERN = re.compile(r"(token=)[^&\s\"']+")
 
+    def __init__(self, token: str | None = None) -> None:
+        super().__init__()
+        self.token = token
+
+    def _clean(self, text: str) -> str:
+        text = self.PATTERN.sub(r"\1REDACTED", text)
+        return text.replace(self.token, "REDACTED") if self.token else text
+
     def filter(self, record: logging.LogRecord) -> bool:
         if isinstance(record.args, tuple):
-            record.args = tuple(self.PATTERN.sub(r"\1REDACTED", a) if isinstance(a, str) else a for a in record.args)
+            record.args = tuple(self._clean(a) if isinstance(a, str) else a for a in record.args)
         if isinstance(record.msg, str):
-            record.msg = self.PATTERN.sub(r"\1REDACTED", record.msg)
+            record.msg = self._clean(record.msg)
         return True
 
 
-def install_log_redaction() -> None:
-    """Attach :class:`RedactTokens` to uvicorn's loggers and their handlers."""
+def install_log_redaction(token: str | None = None) -> None:
+    """Attach :class:`RedactTokens` (for ``token``'s value too) to uvicorn's loggers and handlers."""
     for name in ("uvicorn.access", "uvicorn.error", "uvicorn"):
         logger = logging.getLogger(name)
-        if not any(isinstance(f, RedactTokens) for f in logger.filters):
-            logger.addFilter(RedactTokens())
-        for handler in logger.handlers:
-            if not any(isinstance(f, RedactTokens) for f in handler.filters):
-                handler.addFilter(RedactTokens())
+        for owner in (logger, *logger.handlers):
+            for f in [f for f in owner.filters if isinstance(f, RedactTokens)]:
+                owner.removeFilter(f)
+            owner.addFilter(RedactTokens(token))
 
 
 # ----- the app -----
@@ -157,11 +209,28 @@ def create_api(studio: Any) -> FastAPI:
                   description="Language-guided object-centric diffusion policy: live guided vs unguided rollouts.")
     state = studio.state
     check_token = studio.check_token
+    limiter = FailureLimiter()
+    refusal = ("this call changes the studio: send the control token printed at start-up "
+               "as 'Authorization: Bearer <token>'")
 
     def control(request: Request) -> None:
         if not check_token(request):
-            raise HTTPException(403, "this call changes the studio: send the control token printed at start-up "
-                                     "as 'Authorization: Bearer <token>'")
+            raise HTTPException(403, refusal)
+
+    @app.middleware("http")
+    async def _token_first(request: Request, call_next: Any) -> Any:
+        """State-changing calls are checked before their body is read or validated (a 403, not
+        a 422, for a caller without the token), and wrong tokens are rate-limited."""
+        if request.method in ("POST", "PUT", "PATCH", "DELETE") and request.url.path.startswith("/api/"):
+            client = request.client.host if request.client else "?"
+            if limiter.blocked(client):
+                return JSONResponse(status_code=429, content={
+                    "detail": f"too many wrong control tokens from {client}; wait {limiter.window:g} s"})
+            if not check_token(request):
+                if request.headers.get("authorization"):
+                    limiter.failed(client)
+                return JSONResponse(status_code=403, content={"detail": refusal})
+        return await call_next(request)
 
     @app.exception_handler(RequestValidationError)
     async def _invalid(request: Request, exc: RequestValidationError) -> JSONResponse:

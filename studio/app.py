@@ -19,7 +19,7 @@ import threading
 from pathlib import Path
 from typing import Any, Callable
 
-from studio.api import create_api, install_log_redaction, make_check_token, make_token
+from studio.api import create_api, install_log_redaction, make_check_token, make_token, weak_token_reason
 
 DEMOS_ROOT = Path("runs/demos")
 LOCALHOSTS = ("127.0.0.1", "localhost", "::1")
@@ -94,6 +94,9 @@ class Studio:
         self.host, self.api_port, self.quiet = host, api_port, quiet
         _leave_a_core_for_the_view()
         self.token = token or make_token()
+        weak = weak_token_reason(self.token, host, LOCALHOSTS)
+        if weak:
+            raise ValueError(weak)
         self.check_token = make_check_token(self.token)
         self.demos_root = Path(demos_root)
         self.state = StudioState(task, env_factory=env_factory or default_env_factory(), policy_config=policy_config,
@@ -184,7 +187,7 @@ class Studio:
         config = server.config
         if not config.loaded:
             config.load()
-        install_log_redaction()
+        install_log_redaction(self.token)
         self._http = server
         try:
             server.run()
@@ -197,7 +200,7 @@ class Studio:
 
         server = self._uvicorn()
         server.config.load()
-        install_log_redaction()
+        install_log_redaction(self.token)
         self._http = server
         self._http_thread = threading.Thread(target=server.run, name="studio-http", daemon=True)
         self._http_thread.start()

@@ -338,3 +338,38 @@ def test_state_reads_never_wait_for_the_sampler(http, studio) -> None:
     finally:
         release.set()
         sampler.join()
+
+
+def test_state_changing_calls_check_the_token_first_and_only_in_the_header(http) -> None:
+    # Without a token, a malformed body is refused for the token (403), not validated (422).
+    r = http.put("/api/guidance", content=b"{not json", headers={"content-type": "application/json"})
+    assert r.status_code == 403 and "control token" in r.json()["detail"]
+    # ?token= opens the WebSocket only; on plain HTTP it would end up in URLs and history.
+    assert http.post(f"/api/rollouts?token={TOKEN}", json={"action": "pause"}).status_code == 403
+    assert http.post("/api/rollouts", json={"action": "pause"}, headers=AUTH).status_code == 200
+
+
+def test_wrong_tokens_are_rate_limited_per_client(studio) -> None:
+    from studio.api import create_api
+
+    with TestClient(create_api(studio)) as client:  # a fresh limiter
+        codes = [client.post("/api/rollouts", json={"action": "pause"},
+                             headers={"Authorization": f"Bearer guess-{i}"}).status_code for i in range(14)]
+    assert codes[:10] == [403] * 10 and set(codes[10:]) == {429}, codes
+
+
+def test_the_token_value_is_redacted_wherever_it_appears() -> None:
+    record = logging.LogRecord("uvicorn.access", logging.INFO, "", 0, '%s - "%s %s HTTP/%s" %d', (
+        "127.0.0.1:1", "GET", "/api/health?t=s3cret-value&x=1", "1.1", 200), None)
+    RedactTokens("s3cret-value").filter(record)
+    assert "s3cret-value" not in record.getMessage() and "t=REDACTED&x=1" in record.getMessage()
+
+
+def test_a_weak_token_is_refused_off_localhost(monkeypatch) -> None:
+    import subprocess
+    import sys
+
+    env = {**__import__("os").environ, "LAN_O3DP_TOKEN": "x"}
+    out = subprocess.run([sys.executable, "-m", "studio", "studio", "--host", "0.0.0.0"], env=env,
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2 and "at least 16" in out.stdout + out.stderr, (out.stdout, out.stderr[-500:])
