@@ -23,6 +23,31 @@ from studio.api import create_api, install_log_redaction, make_check_token, make
 
 DEMOS_ROOT = Path("runs/demos")
 LOCALHOSTS = ("127.0.0.1", "localhost", "::1")
+# The largest WebSocket frame viser accepts from a browser. viser 1.1 hard-codes 50 MB (for
+# client.get_render, which the studio never calls), so a viewer typing 40 MB into the token
+# box cost the server about 80 MB; the studio's own client messages are GUI edits and camera
+# updates of a few kilobytes.
+MAX_CLIENT_FRAME = 1 << 20
+
+
+@contextlib.contextmanager
+def _bounded_viser_frames(limit: int = MAX_CLIENT_FRAME):
+    """While viser starts its server, give ``websockets.serve`` a ``max_size`` of ``limit``:
+    a larger frame closes that client's connection (1009) instead of growing the server."""
+    import websockets.asyncio.server as ws_server
+
+    original = ws_server.serve
+
+    class _Serve(original):  # type: ignore[misc, valid-type]
+        def __init__(self, *args: Any, **kwargs: Any) -> None:
+            kwargs["max_size"] = min(kwargs.get("max_size") or limit, limit)
+            super().__init__(*args, **kwargs)
+
+    ws_server.serve = _Serve
+    try:
+        yield
+    finally:
+        ws_server.serve = original
 
 
 def default_env_factory(*, n_points: int = 256, image_size: tuple[int, int] | None = None) -> Callable[[str], Any]:
@@ -102,9 +127,9 @@ class Studio:
         self.state = StudioState(task, env_factory=env_factory or default_env_factory(), policy_config=policy_config,
                                  shipped=shipped)
         self.runner = Runner(self.state)
-        with contextlib.redirect_stdout(sys.stderr):  # viser prints a banner; ours has the URLs to use
+        with contextlib.redirect_stdout(sys.stderr), _bounded_viser_frames():  # viser prints a banner; ours has the URLs
             self.server = viser.ViserServer(host=host, port=port, verbose=False)
-        self.viser_port = int(self.server.get_port())
+            self.viser_port = int(self.server.get_port())  # returns once viser's server is listening
         self.teleop = self._make_teleop(task) if teleop else None
         self.scene = Scene(self.server, self.state, self.runner, hz=scene_hz, teleop=self.teleop)
         self.panels = Panels(self.server, self)

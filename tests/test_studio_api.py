@@ -373,3 +373,19 @@ def test_a_weak_token_is_refused_off_localhost(monkeypatch) -> None:
     out = subprocess.run([sys.executable, "-m", "studio", "studio", "--host", "0.0.0.0"], env=env,
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 2 and "at least 16" in out.stdout + out.stderr, (out.stdout, out.stderr[-500:])
+
+
+def test_viser_refuses_a_viewers_oversized_frame(studio) -> None:
+    """viser accepts 50 MB frames; the studio bounds them (studio.app.MAX_CLIENT_FRAME)."""
+    from websockets.exceptions import ConnectionClosed
+    from websockets.sync.client import connect
+
+    from studio.app import MAX_CLIENT_FRAME
+
+    with connect(f"ws://127.0.0.1:{studio.viser_port}", subprotocols=["viser-v1.1.1"], max_size=None) as ws:
+        ws.send(b"x" * (MAX_CLIENT_FRAME + 1))
+        with pytest.raises(ConnectionClosed) as closed:
+            for _ in range(1000):
+                ws.recv(timeout=10)
+        assert closed.value.rcvd is not None and closed.value.rcvd.code == 1009  # message too big
+    assert studio.server.get_port() == studio.viser_port  # the server itself serves on
