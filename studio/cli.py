@@ -12,6 +12,7 @@ raises :class:`CliError`, which exits 2 and, under ``--json``, prints ``{"error"
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
 import json
 import sys
@@ -82,13 +83,27 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(handler(args) or 0)
     except CliError as exc:
-        if getattr(args, "json", False):
-            print(json.dumps({"error": str(exc)}))
-        else:
-            print(f"error: {exc}", file=sys.stderr)
-        return 2
+        return _fail(args, str(exc))
+    except OSError as exc:
+        # A path the user gave that the OS refuses (too long a name, a folder where a file
+        # should be, no permission): say which, rather than a traceback deep inside a library.
+        if exc.errno in _USER_PATH_ERRORS:
+            where = f" {exc.filename!r}" if exc.filename else ""
+            return _fail(args, f"cannot use the path{where}: {exc.strerror or exc}; give a shorter or writable path")
+        raise
     except KeyboardInterrupt:
         return 130
+
+
+_USER_PATH_ERRORS = {errno.ENAMETOOLONG, errno.EISDIR, errno.ENOTDIR, errno.EACCES, errno.EROFS}
+
+
+def _fail(args: argparse.Namespace, message: str) -> int:
+    if getattr(args, "json", False):
+        print(json.dumps({"error": message}))
+    else:
+        print(f"error: {message}", file=sys.stderr)
+    return 2
 
 
 if __name__ == "__main__":

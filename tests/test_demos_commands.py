@@ -230,3 +230,11 @@ def test_collect_refuses_an_empty_out_and_a_negative_attempt_budget(tmp_path: Pa
     proc = run_cli("demos", "collect", "--task", TASK, "--episodes", 1, *args, "--json", expect=2)
     assert says in json.loads(proc.stdout)["error"]
     assert not (ROOT / "x.zarr").exists()
+
+
+@pytest.mark.parametrize("command", ["info", "collect"])
+def test_a_file_name_over_the_os_limit_is_a_clear_error(tmp_path: Path, command: str) -> None:
+    path = tmp_path / ("d" * 300 + ".zarr")
+    args = [path] if command == "info" else ["--task", TASK, "--episodes", 1, "--out", path, "--no-progress"]
+    proc = run_cli("demos", command, *args, "--json", expect=2)
+    assert "File name too long" in json.loads(proc.stdout)["error"] and "Traceback" not in proc.stderr
