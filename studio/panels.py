@@ -139,9 +139,11 @@ class _ClientPanel:
         g = self.owner.studio.state.guidance
         with gui.add_folder("Guidance (next inference)", expand_by_default=True):
             c["g_mode"] = gui.add_dropdown("mode", GUIDANCE_MODES, initial_value=g.mode)
-            c["g_rho"] = gui.add_slider("rho (m)", 0.0, 0.2, 0.001, float(g.rho))
-            c["g_q_star"] = gui.add_slider("Q* (m)", 0.0, 0.3, 0.005, float(g.q_star))
-            c["g_steps"] = gui.add_slider("steps", 1, 100, 1, int(g.steps))
+            # Ranges hold the value in use (a checkpoint may calibrate rho at 0.3 m; viser refuses
+            # an initial value outside the range and the rest of the panel would not be built).
+            c["g_rho"] = gui.add_slider("rho (m)", 0.0, max(0.5, float(g.rho)), 0.001, float(g.rho))
+            c["g_q_star"] = gui.add_slider("Q* (m)", 0.0, max(0.3, float(g.q_star)), 0.005, float(g.q_star))
+            c["g_steps"] = gui.add_slider("steps", 1, max(100, int(g.steps)), 1, int(g.steps))
             c["g_scheduler"] = gui.add_dropdown("scheduler", ("ddim", "ddpm"), initial_value=g.scheduler)
             c["g_grad"] = gui.add_dropdown("gradient", ("exact", "cheap"), initial_value=g.grad)
             c["g_xy_only"] = gui.add_checkbox("xy only", g.xy_only)
