@@ -8,7 +8,7 @@ APT_PKGS := libusb-1.0-0 chromium
 # wheel there); on plain PyPI under Linux give https://download.pytorch.org/whl/cpu.
 TORCH_INDEX ?=
 
-.PHONY: setup test studio bench clean
+.PHONY: setup test test-quick studio bench clean
 
 setup: $(STAMP)
 
@@ -24,8 +24,13 @@ $(STAMP): pyproject.toml
 	$(PIP) install -q -e '.[dev]'
 	@touch $(STAMP)
 
+# The whole suite (what CI runs): budget 10 minutes on 2 quiet cores. test-quick leaves out the
+# tests marked slow (closed-loop rates, Chromium, physics acceptance checks) for the edit loop.
 test: setup
 	$(PY) -m pytest tests
+
+test-quick: setup
+	$(PY) -m pytest tests -m "not slow"
 
 studio: setup
 	.venv/bin/lan-o3dp studio

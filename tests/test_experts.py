@@ -37,6 +37,7 @@ def _lateral_deviation(task: str, style: str, seeds: range) -> np.ndarray:
     return np.array(out)
 
 
+@pytest.mark.slow
 def test_human_style_spreads_the_transfer_and_scripted_does_not():
     seeds = range(1000, 1006)
     scripted = _lateral_deviation("pour", "scripted", seeds)
@@ -46,6 +47,7 @@ def test_human_style_spreads_the_transfer_and_scripted_does_not():
     assert np.std(human - scripted) > 0.01, "every human-style episode strayed alike"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("task", ["pour", "brush"])
 def test_human_style_expert_still_succeeds(task):
     with Env(task, render=False) as env:
@@ -70,6 +72,7 @@ def test_dart_noise_perturbs_the_executed_action_not_the_label():
     assert 0 < np.abs(shifts).max() <= style.noise_clip + 1e-6 and np.all(np.array([m[3:] for m in moved]) == 0)
 
 
+@pytest.mark.slow
 def test_blocked_scene_is_touched_by_the_expert_and_cleared_by_its_detour():
     with Env("pour", render=False) as env:
         verdicts = [check_scene("pour", seed, "bottle", env=env) for seed in range(0, 8)]
@@ -100,6 +103,7 @@ def test_low_obstacles_are_stood_up_to_block():
         assert hi[2] - lo[2] >= BLOCK_HEIGHT - 0.01, f"the phone stands {hi[2] - lo[2]:.3f} m tall"
 
 
+@pytest.mark.slow
 def test_sim_blocked_reports_acceptance_per_obstacle(tmp_path):
     out = subprocess.run([sys.executable, "-m", "studio", "sim", "blocked", "--task", "pour", "--obstacles", "bottle",
                           "--seeds", "0:2", "--json"], capture_output=True, text=True, timeout=300)
