@@ -67,10 +67,13 @@ def _guidance_model() -> type[BaseModel]:
             extra = {"ge": 0.0, "le": 1.0 if f.name == "q_star" else 10.0}
         elif f.name == "steps":
             extra = {"ge": 1, "le": 100}
+        elif f.name == "window":
+            extra = {"ge": 1}  # the schema refuses 0 (null guides every step): say so in OpenAPI
         fields[f.name] = (_guidance_field_type(f.name, hints[f.name]), Field(f.default, **extra))
     return create_model(
         "Guidance",
-        __config__=ConfigDict(extra="forbid", allow_inf_nan=False),
+        # strict: `seed: false` or `last_step: 0` is a type error, not a coerced value
+        __config__=ConfigDict(extra="forbid", allow_inf_nan=False, strict=True),
         __validators__={"schema_checks": model_validator(mode="after")(_validate_through_schema)},
         **fields,
     )
@@ -83,14 +86,14 @@ Guidance.__doc__ = "Guidance parameters (DESIGN.md's schema, derived from policy
 class Instruction(BaseModel):
     """An instruction to parse and run."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
     text: str = Field(min_length=1, max_length=MAX_CHARS)
 
 
 class RolloutCommand(BaseModel):
     """Start, stop (pause), single-step or reset the side-by-side rollout."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
     action: Literal["start", "stop", "pause", "step", "reset"]
     seed: Optional[int] = Field(None, ge=0, le=2**31 - 1)
 

@@ -389,3 +389,13 @@ def test_viser_refuses_a_viewers_oversized_frame(studio) -> None:
                 ws.recv(timeout=10)
         assert closed.value.rcvd is not None and closed.value.rcvd.code == 1009  # message too big
     assert studio.server.get_port() == studio.viser_port  # the server itself serves on
+
+
+def test_guidance_types_are_strict_and_bounds_are_in_the_schema(http) -> None:
+    for body in ({"last_step": 0}, {"xy_only": "yes"}, {"steps": 4.5}, {"window": 0}):
+        r = http.put("/api/guidance", json=body, headers=AUTH)
+        assert r.status_code == 422, (body, r.status_code, r.text)
+    assert http.post("/api/rollouts", json={"action": "reset", "seed": False}, headers=AUTH).status_code == 422
+    assert http.put("/api/guidance", json={"rho": 0}, headers=AUTH).status_code == 200  # an integer is a number
+    window = http.get("/openapi.json").json()["components"]["schemas"]["Guidance"]["properties"]["window"]
+    assert "minimum" in str(window) or "exclusiveMinimum" in str(window), window
