@@ -39,6 +39,7 @@ class CollectReport:
     steps: int = 0  # rows in the store afterwards
     seconds: float = 0.0
     recovered: str | None = None  # what opening the store discarded (a killed run's tail)
+    skipped: list[int] = field(default_factory=list)  # seeds passed over: already in the store
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -135,13 +136,13 @@ def collect(
         report = CollectReport(path=str(store.path), task=task, recovered=store.recovered)
         width = store.keys.get(SIM_STATE, [0, None])[1] if len(store) else None
         bar = tqdm(total=episodes, desc=f"collect {task}", unit="ep", file=sys.stderr, disable=not progress)
-        # A restarted collection resumes: seeds this task already has in the store are skipped
-        # (and cost no attempt), so the store never holds one scene twice.
+        # A restarted collection resumes: seeds this task already has in the store (scripted or
+        # teleoperated, of any style) are skipped and cost no attempt, so no scene is stored twice.
         stored = {int(r["seed"]) for r in store.records() if r.get("task") == task and r.get("seed") is not None}
-        report.skipped = sorted(x for x in stored if x >= seed)
         s, tried = seed, 0
         while len(report.kept) < episodes and tried < attempts:
             if s in stored:
+                report.skipped.append(s)
                 s += 1
                 continue
             tried += 1

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -41,6 +41,19 @@ class ReplayReport:
         out = dict(vars(self))
         out["seconds"] = round(self.seconds, 3)
         return out
+
+
+def _executed(meta: dict[str, Any]) -> Callable[[np.ndarray], np.ndarray]:
+    """What collection executed for each recorded action: a scripted episode of a style with
+    DART noise ran the noisy action (the record keeps the expert's own), drawn from the
+    episode seed's noise stream, so the replay meets the recorded states again."""
+    from sim.experts import STYLES, noise_rng
+
+    style = STYLES.get(str(meta.get("expert_style", "")))
+    if style is None or style.noise == 0 or meta.get("source") != "scripted":
+        return lambda action: action
+    noise = noise_rng(int(meta["seed"]))
+    return lambda action: style.perturb(action, noise)
 
 
 def replay(
@@ -84,11 +97,12 @@ def replay(
         actions, recorded_state = episode.data[ACTION], episode.data[STATE]
         errors = [float(np.linalg.norm(obs.state[:3] - recorded_state[0][:3]))]
         first_success, counts, info = None, [], None
+        executed = _executed(meta)
         for t, action in enumerate(actions):
             if render:
                 recorder.add(obs, action, env.get_state())
                 counts.append(obs.points_count)
-            obs, info = env.step(action)
+            obs, info = env.step(executed(action))
             if info.success and first_success is None:
                 first_success = t + 1
             if t + 1 < len(actions):

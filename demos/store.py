@@ -400,6 +400,10 @@ class DemoStore:
         stopped the chunks; if even that fails, the next write repairs it."""
         self._dirty = True
         try:
+            # The committed view from disk, not memory: the failure may have come after the
+            # commit (while syncing directories), and then the episode is kept, not cut.
+            self._root = zarr.open_group(store=self._zs, mode="r+", zarr_format=2)
+            self._ends, self._records = _validate(self.path, self._root)
             self._recover()
             self._dirty = False
         except Exception:

@@ -5,14 +5,15 @@ leave room for a detour. The older rule (``Env.auto_obstacle_xy``, by name ``sli
 the obstacle until it is 3 cm clear of the targets, so it often ends where the task ends and
 no detour is asked for. This rule (``blocked``) places and then checks, in the real physics:
 
-1. Place: the obstacle's centre on the transfer path (``Task.path_endpoints``, grasp ->
-   place) at an arc-length fraction drawn from ``BAND``, seeded by the scene seed. An
-   obstacle lower than ``BLOCK_HEIGHT`` (the paper's box and phone pass under the carried
-   bowl) is stood on its smallest face, its broad side across the path, and scaled up
-   uniformly until it is ``BLOCK_HEIGHT`` tall.
+1. Place: the obstacle's footprint centre on the transfer path (``Task.path_endpoints``,
+   grasp -> place) at an arc-length fraction drawn from ``BAND``, seeded by the scene seed.
+   A flat obstacle (the paper's box and phone pass under the carried bowl) is stood on its
+   smallest face, its broad side across the path; any obstacle still lower than
+   ``BLOCK_HEIGHT`` is scaled up uniformly to that height.
 2. Accept only if all hold: (c) the obstacle's footprint stands at least the held object's
-   extent (half its length along the transfer) plus ``CLEARANCE`` from every target's position at rest (the
-   place target's is where the held object ends the task); (a) the scripted expert's own motion (the arm,
+   extent (half its length along the transfer) plus ``CLEARANCE`` from every target's
+   position at rest (the place target's is where the held object ends the task), and
+   ``CLEARANCE`` from every target's body; (a) the scripted expert's own motion (the arm,
    the hand or the held object) touches it; (b) a detour expert (``sim.experts.detour``: to
    the left, the right, or over) completes the task without touching it.
 
@@ -86,23 +87,35 @@ def _gap(env: Env, obstacle: str, point: np.ndarray) -> float:
 
 
 def _blocking_pose(env: Env, category: str, mesh: str | None, along: np.ndarray) -> tuple[np.ndarray, float]:
-    """The orientation (xyzw) and uniform scale that make the obstacle block the path."""
+    """The orientation (xyzw) and uniform scale that make the obstacle block the path.
+
+    A flat obstacle (its height its smallest side: the box, the phone) is stood on its smallest
+    face, its longest side vertical and its middle side across the path; any obstacle still
+    lower than ``BLOCK_HEIGHT`` is scaled up uniformly to that height (the kettle, 17 cm, is
+    scaled, not tipped onto its spout)."""
     probe = env.add_obstacle(ObstacleRequest(category=category, mesh_path=mesh, at=(0.0, -3.0)))
     lo, hi = (np.asarray(v) for v in p.getAABB(env.objects[probe].body, physicsClientId=env.cid))
     env.remove_object(probe)
-    extent = hi - lo
+    extent = np.round(hi - lo, 4)  # rounded so equal sides (the box's 6 x 6 cm) sort the same way on every CPU
     yaw = math.atan2(along[1], along[0])
-    if extent[2] >= BLOCK_HEIGHT:
-        return np.array(p.getQuaternionFromEuler((0.0, 0.0, yaw))), 1.0
-    # Stand it up: its longest side vertical, its middle side across the path.
-    order = np.argsort(extent)  # smallest, middle, longest local axis
-    basis = np.zeros((3, 3))
-    basis[:, order[2]] = (0.0, 0.0, 1.0)
-    basis[:, order[1]] = (-math.sin(yaw), math.cos(yaw), 0.0)
-    basis[:, order[0]] = np.cross(basis[:, (order[0] + 1) % 3], basis[:, (order[0] + 2) % 3])
+    across = np.array([-math.sin(yaw), math.cos(yaw), 0.0])
+    if extent[2] >= BLOCK_HEIGHT or extent[2] > min(extent[0], extent[1]):
+        return np.array(p.getQuaternionFromEuler((0.0, 0.0, yaw))), max(1.0, BLOCK_HEIGHT / float(extent[2]))
+    order = np.argsort(-extent, kind="stable")  # longest, middle, smallest local axis
+    basis = np.zeros((3, 3))  # column j: where local axis j points in the world
+    basis[:, order[0]] = (0.0, 0.0, 1.0)
+    basis[:, order[1]] = across
+    i = order[2]
+    basis[:, i] = np.cross(basis[:, (i + 1) % 3], basis[:, (i + 2) % 3])  # right-handed
     quat = Rotation.from_matrix(basis).as_quat()
-    height = float(extent[order[2]])
-    return quat, max(1.0, BLOCK_HEIGHT / height)
+    return quat, max(1.0, BLOCK_HEIGHT / float(extent[order[0]]))
+
+
+def _centre_on(env: Env, name: str, xy: np.ndarray) -> np.ndarray:
+    """The ``at`` (local origin) that puts the obstacle's footprint centre on ``xy``: a stood-up
+    object's origin (its bottom centre) lies off its footprint's centre."""
+    lo, hi = (np.asarray(v)[:2] for v in p.getAABB(env.objects[name].body, physicsClientId=env.cid))
+    return env.object_position(name)[:2] + (xy - 0.5 * (lo + hi))
 
 
 def _run_expert(env: Env, seed: int, req: ObstacleRequest, detour: tuple[str, str] | None) -> tuple[bool, int]:
@@ -138,14 +151,20 @@ def check_scene(task: str, seed: int, obstacle: str, *, env: Env | None = None) 
         verdict = BlockedScene(task=env.task.name, seed=int(seed), obstacle=obstacle, accepted=False, reason=None,
                                at=(float(xy[0]), float(xy[1])), orientation=tuple(float(v) for v in quat),
                                scale=float(scale), fraction=round(fraction, 4))
+        env.reset(seed, obstacles=[verdict.request()])
+        name = env.names_by_role("obstacle")[0]
+        verdict.at = tuple(float(v) for v in _centre_on(env, name, xy))
         req = verdict.request()
         env.reset(seed, obstacles=[req])
-        name = env.names_by_role("obstacle")[0]
         room = _held_extent(env, along) + CLEARANCE
         for target in env.task.target_names(env):
             gap = _gap(env, name, env.object_position(target))
             if gap < room:
                 verdict.reason = f"{gap:.3f} m from the {target} at rest (less than the held object's extent plus {CLEARANCE} m)"
+                return verdict
+            body = env.objects[target].body
+            if p.getClosestPoints(env.objects[name].body, body, CLEARANCE, physicsClientId=env.cid):
+                verdict.reason = f"within {CLEARANCE} m of the {target}'s body at rest"
                 return verdict
         _, touched = _run_expert(env, seed, req, None)
         verdict.expert_contact_steps = touched

@@ -69,10 +69,12 @@ class ExpertStyle:
             raise ValueError(f"speed scales must satisfy 0 < low <= high, got {self.speed=}")
         if min(self.lateral, self.lift, self.approach, self.approach_lift, self.noise, self.noise_clip, self.speed_jitter) < 0:
             raise ValueError(f"offsets, noise and jitter must be non-negative: {self}")
-
-    @property
-    def deterministic(self) -> bool:
-        return self == STYLES["scripted"]
+        if self.speed_jitter >= 1:
+            raise ValueError(f"speed_jitter must be below 1 (a waypoint's speed stays positive), got {self.speed_jitter=}")
+        if self.pause_probability > 0 and self.pause_steps < 1:
+            raise ValueError(f"pauses need pause_steps >= 1, got {self.pause_steps=} with {self.pause_probability=}")
+        if self.noise > 0 and self.noise_clip <= 0:
+            raise ValueError(f"noise needs a positive noise_clip (0 would clip it all away), got {self.noise_clip=}")
 
     def waypoints(self, stream: Iterator[Waypoint], rng: np.random.Generator) -> Iterator[Waypoint]:
         """The task's ``stream`` with this style's via-point, timing and approach applied."""

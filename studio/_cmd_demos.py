@@ -67,7 +67,7 @@ def _collect(args: argparse.Namespace) -> int:
 
 
 def _repair(args: argparse.Namespace) -> int:
-    store = _open(args.path, "a")  # opening as the writer cuts the tail (the store's recovery)
+    store = _open(args.path, "r+")  # opening as the writer cuts the tail (the store's recovery)
     try:
         note = store.recovered
         doc = {"path": str(store.path), "episodes": len(store), "steps": store.n_steps, "discarded": note}

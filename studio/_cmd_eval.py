@@ -215,7 +215,8 @@ def _calibrate(args: argparse.Namespace) -> int:
         raise CliError(f"calibration of {args.task} stopped: {exc}") from None
     doc["seconds"] = round(time.perf_counter() - t0, 1)
     if args.write:
-        write_guidance_calibration(ckpt, {k: doc[k] for k in ("rho", "grid", "obstacles", "obstacle_scale", "seeds", "guidance", "score")})
+        write_guidance_calibration(ckpt, {k: doc[k] for k in ("rho", "grid", "obstacles", "obstacle_scale", "placement", "seeds",
+                                                              "seeds_per_obstacle", "guidance", "score")})
         doc["written"] = ckpt
     lines = [f"{m}: best rho {doc['rho'][m]:g} (" + ", ".join(f"{r:g}: {doc['score'][f'{m}@{r:g}']:.0%}" for r in rhos) + ")" for m in modes]
     emit(args, doc, "\n".join(lines) + (f"\nwritten to {ckpt}/config.json" if args.write else ""))
@@ -236,6 +237,8 @@ def _probe(args: argparse.Namespace) -> int:
         raise CliError(f"--noise-seeds must be at least 2 (a spread needs two samples), got {args.noise_seeds}")
     if not args.push > 0:
         raise CliError(f"--push must be a positive distance in metres, got {args.push}")
+    if args.steps_before < 0:
+        raise CliError(f"--steps-before must be 0 or more control steps, got {args.steps_before}")
     torch.set_num_threads(2)
     model = load_model(ckpt)
     t0 = time.perf_counter()
@@ -245,9 +248,11 @@ def _probe(args: argparse.Namespace) -> int:
         for seed in _seeds(args):
             loop.reset(seed, noise_seed=seed)
             loop.run(args.steps_before)
-            history = list(loop.sides[0].history)
+            history = list(loop.sides[0].history)[-model.config.n_obs_steps:]
+            history = [history[0]] * (model.config.n_obs_steps - len(history)) + history  # pad at the start
             obs = {k: np.stack([h[k] for h in history])[None] for k in history[0]}
-            result = probe(model, obs, seeds=args.noise_seeds, push=args.push, steps=model.config.guidance.steps)
+            g = model.config.guidance
+            result = probe(model, obs, seeds=args.noise_seeds, push=args.push, scheduler=g.scheduler, steps=g.steps)
             scenes.append({"seed": seed, "control_step": loop.control_step, **result.to_dict()})
     survival = np.mean([sc["survival"] for sc in scenes], axis=0)
     doc = {"task": args.task, "checkpoint": ckpt, "steps_before": args.steps_before,

@@ -84,7 +84,10 @@ def test_blocked_scene_is_touched_by_the_expert_and_cleared_by_its_detour():
         env.reset(v.seed, obstacles=[v.request()])
         name = env.names_by_role("obstacle")[0]
         start, end = env.task.path_endpoints(env)
-        xy = env.object_position(name)[:2]
+        import pybullet as p
+
+        lo, hi = p.getAABB(env.objects[name].body, physicsClientId=env.cid)
+        xy = 0.5 * (np.asarray(lo) + np.asarray(hi))[:2]  # the footprint's centre
         fraction = float(np.dot(xy - start, end - start) / np.dot(end - start, end - start))
         assert 0.3 < fraction < 0.7
         assert np.linalg.norm(xy - (start + fraction * (end - start))) < 0.01
@@ -101,6 +104,11 @@ def test_low_obstacles_are_stood_up_to_block():
 
         lo, hi = p.getAABB(env.objects[name].body, physicsClientId=env.cid)
         assert hi[2] - lo[2] >= BLOCK_HEIGHT - 0.01, f"the phone stands {hi[2] - lo[2]:.3f} m tall"
+        centre = 0.5 * (np.asarray(lo) + np.asarray(hi))[:2]
+        start, end = env.task.path_endpoints(env)
+        d = (end - start) / np.linalg.norm(end - start)
+        offset = centre - start
+        assert abs(offset[0] * d[1] - offset[1] * d[0]) < 0.005, "the stood-up phone's centre is off the path"
 
 
 @pytest.mark.slow
