@@ -8,8 +8,9 @@ no detour is asked for. This rule (``blocked``) places and then checks, in the r
 1. Place: the obstacle's footprint centre on the transfer path (``Task.path_endpoints``,
    grasp -> place) at an arc-length fraction drawn from ``BAND``, seeded by the scene seed.
    A flat obstacle (the paper's box and phone pass under the carried bowl) is stood on its
-   smallest face, its broad side across the path; any obstacle still lower than
-   ``BLOCK_HEIGHT`` is scaled up uniformly to that height.
+   smallest face, its broad side across the path, and scaled up uniformly to
+   ``BLOCK_HEIGHT`` if still lower; any other obstacle keeps its size, its longer side
+   across the path.
 2. Accept only if all hold: (c) the obstacle's footprint stands at least the held object's
    extent (half its length along the transfer) plus ``CLEARANCE`` from every target's
    position at rest (the place target's is where the held object ends the task), and
@@ -37,7 +38,7 @@ from sim.experts import DETOUR_SIDES
 # Tasks with a grasp -> place transfer between two targets (bottle_upright and the RLBench tasks have none).
 PLACEMENT_TASKS = ("pour", "brush", "tape_to_drawer")
 BAND = (0.35, 0.65)  # arc-length fractions of the transfer path
-BLOCK_HEIGHT = 0.20  # metres: above the carried objects' lowest points on every paper task's transfer
+BLOCK_HEIGHT = 0.20  # metres a stood-up flat obstacle reaches: above the carried objects' lowest points
 CLEARANCE = 0.03  # metres beyond the held object's extent
 DETOUR_MARGIN = 0.05  # metres the detour expert's held object keeps from the obstacle's bounding circle
 
@@ -89,18 +90,21 @@ def _gap(env: Env, obstacle: str, point: np.ndarray) -> float:
 def _blocking_pose(env: Env, category: str, mesh: str | None, along: np.ndarray) -> tuple[np.ndarray, float]:
     """The orientation (xyzw) and uniform scale that make the obstacle block the path.
 
-    A flat obstacle (its height its smallest side: the box, the phone) is stood on its smallest
-    face, its longest side vertical and its middle side across the path; any obstacle still
-    lower than ``BLOCK_HEIGHT`` is scaled up uniformly to that height (the kettle, 17 cm, is
-    scaled, not tipped onto its spout)."""
+    A flat obstacle (its height its smallest side: the box, the phone) passes under a carried
+    object: it is stood on its smallest face, its longest side vertical and its middle side
+    across the path, and scaled up uniformly to ``BLOCK_HEIGHT`` if still lower. Any other
+    obstacle keeps its size and stands upright with its longer horizontal side across the
+    path (the kettle's spout and handle, the laptop's width), so it blocks the path without
+    reaching along it to the targets."""
     probe = env.add_obstacle(ObstacleRequest(category=category, mesh_path=mesh, at=(0.0, -3.0)))
     lo, hi = (np.asarray(v) for v in p.getAABB(env.objects[probe].body, physicsClientId=env.cid))
     env.remove_object(probe)
     extent = np.round(hi - lo, 4)  # rounded so equal sides (the box's 6 x 6 cm) sort the same way on every CPU
     yaw = math.atan2(along[1], along[0])
     across = np.array([-math.sin(yaw), math.cos(yaw), 0.0])
-    if extent[2] >= BLOCK_HEIGHT or extent[2] > min(extent[0], extent[1]):
-        return np.array(p.getQuaternionFromEuler((0.0, 0.0, yaw))), max(1.0, BLOCK_HEIGHT / float(extent[2]))
+    if extent[2] > min(extent[0], extent[1]):
+        turn = yaw + (math.pi / 2 if extent[0] > extent[1] else 0.0)  # the longer side (local x or y) across
+        return np.array(p.getQuaternionFromEuler((0.0, 0.0, turn))), 1.0
     order = np.argsort(-extent, kind="stable")  # longest, middle, smallest local axis
     basis = np.zeros((3, 3))  # column j: where local axis j points in the world
     basis[:, order[0]] = (0.0, 0.0, 1.0)
