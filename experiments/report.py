@@ -381,6 +381,109 @@ def probe_table() -> None:
                       f"{w['max_jump']:.3f} / {wo['max_jump']:.3f} |" if wo else f"| {pred} | {mode} | {rho:g} | {w['min_distance']:.3f} | - | - |")
 
 
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """The Wilson score interval of k successes in n trials (95% by default)."""
+    if n == 0:
+        return 0.0, 1.0
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * ((p * (1 - p) / n + z * z / (4 * n * n)) ** 0.5) / (1 + z * z / n)
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def rate_ci(k: int, n: int) -> str:
+    lo, hi = wilson(k, n)
+    return f"{k}/{n} ({100 * lo:.0f}-{100 * hi:.0f}%)"
+
+
+# Blocked-path scenes (issue 18): (policy label, document of task T and obstacle O).
+BLOCKED_POLICIES = (("scripted demos (shipped)", "{t}_blocked_scripted_avoid_{o}"),
+                    ("human-style demos", "{t}_human_blocked_avoid_{o}"))
+BLOCKED_SETTINGS = (("pour", "bottle"), ("brush", "kettle"))
+
+
+def blocked_table() -> None:
+    """Per setting and policy, per mode: success, collision-free and both with Wilson 95%
+    intervals; the paired count of scenes clean won and lost against unguided."""
+    print("| task | obstacle | policy | mode | rho (m) | success | collision-free | success and collision-free |\n"
+          "|---|---|---|---|---|---|---|---|")
+    pairs = []
+    for t, o in BLOCKED_SETTINGS:
+        for label, pattern in BLOCKED_POLICIES:
+            doc = load(pattern.format(t=t, o=o))
+            if not doc:
+                print(f"| {t} | {o} | {label} | not run | | | | |")
+                continue
+            eps = doc["per_episode"]
+            n = len(eps)
+            modes = [r["mode"] for r in eps[0]]
+            for i, m in enumerate(modes):
+                recs = [ep[i] for ep in eps]
+                rho = "" if m == "none" else f"{doc['results'][i]['guidance']['rho']:g}"
+                both = sum(r["success"] and r["collision_free"] for r in recs)
+                print(f"| {t} | {o} | {label} | {m} | {rho} | {rate_ci(sum(r['success'] for r in recs), n)} | "
+                      f"{rate_ci(sum(r['collision_free'] for r in recs), n)} | **{rate_ci(both, n)}** |")
+            if "clean" in modes and "none" in modes:
+                ci, ni = modes.index("clean"), modes.index("none")
+                good = [ep[ci]["success"] and ep[ci]["collision_free"] for ep in eps]
+                base = [ep[ni]["success"] and ep[ni]["collision_free"] for ep in eps]
+                pairs.append((t, o, label, sum(g and not b for g, b in zip(good, base)),
+                              sum(b and not g for g, b in zip(good, base)), n))
+    if pairs:
+        print("\nPaired (the modes share every scene and every noise draw): scenes where clean guidance was "
+              "successful and collision-free and the unguided side was not, and the reverse.\n")
+        print("| task | obstacle | policy | clean only | unguided only | scenes |\n|---|---|---|---|---|---|")
+        for t, o, label, won, lost, n in pairs:
+            print(f"| {t} | {o} | {label} | {won} | {lost} | {n} |")
+
+
+def blocked_scenes_table() -> None:
+    """Acceptance of the blocked-path rule on the evaluation documents: seeds tried from 40 on,
+    accepted, and the rejections by reason; then the accepted seeds and their detours."""
+    rows = []
+    for t, o in BLOCKED_SETTINGS:
+        doc = next((d for d in (load(p.format(t=t, o=o)) for _, p in BLOCKED_POLICIES) if d and "placement" in d), None)
+        if doc and doc["placement"].get("rule") == "blocked":
+            rows.append((t, o, doc["placement"]))
+    if not rows:
+        print("Not run yet.")
+        return
+    print("| task | obstacle | seeds tried | accepted | too close to a target | expert's path clear | no clean detour |"
+          "\n|---|---|---|---|---|---|---|")
+    for t, o, pl in rows:
+        reasons = [r["reason"] for r in pl["rejected"]]
+        close = sum("at rest" in r for r in reasons)
+        clear = sum("does not touch" in r for r in reasons)
+        print(f"| {t} | {o} | {pl['tried']} | {len(pl['accepted'])} ({pct(len(pl['accepted']) / pl['tried'])}) | "
+              f"{close} | {clear} | {len(reasons) - close - clear} |")
+    print()
+    for t, o, pl in rows:
+        scenes = ", ".join(f"{a['seed']} ({a['detour']})" for a in pl["accepted"])
+        print(f"- {t} / {o}, accepted seeds (the detour that cleared it): {scenes}")
+
+
+def spread_table() -> None:
+    """`eval probe` of the shipped (scripted-demonstration) and the human-style policies."""
+    print("| task | policy | spread over 16 noise seeds (mm) | push share after step 0 / 8 / 12 / 14 / 15 |\n|---|---|---|---|")
+    for t in ("pour", "brush"):
+        for label, name in (("scripted demos (shipped)", f"{t}_probe"), ("human-style demos", f"{t}_human_probe")):
+            doc = load(name)
+            if not doc:
+                print(f"| {t} | {label} | not run | |")
+                continue
+            sv = doc["survival"]
+            picks = [sv[i] for i in (0, 8, 12, 14, len(sv) - 1) if i < len(sv)]
+            print(f"| {t} | {label} | {doc['spread_mm']:.2f} | " + " / ".join(f"{v:.3f}" for v in picks) + " |")
+
+
+def human_success_table() -> None:
+    print("| task | scripted demos (shipped), 80 epochs | human-style demos, 60 epochs |\n|---|---|---|")
+    for t in ("pour", "brush"):
+        old, new = load(f"{t}_success"), load(f"{t}_human_success")
+        cell = lambda d: rate_ci(round(d["success_rate"] * d["episodes"]), d["episodes"]) if d else "not run"  # noqa: E731
+        print(f"| {t} | {cell(old)} | {cell(new)} |")
+
+
 def latency_table() -> None:
     doc = load("bench_policy")
     if not doc:
@@ -475,6 +578,10 @@ SECTIONS = {
     "probe": probe_table,
     "rho_sweep": rho_sweep,
     "q_sweep": q_sweep,
+    "blocked": blocked_table,
+    "blocked_scenes": blocked_scenes_table,
+    "spread": spread_table,
+    "human_success": human_success_table,
     "latency": latency_table,
     "c_ob_latency": c_ob_latency,
     "spinning_latency": spinning_latency,

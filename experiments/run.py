@@ -273,6 +273,14 @@ def blocked_human(task: str) -> list[tuple[str, str]]:
     return cmds
 
 
+def expert_styles() -> list[tuple[str, str]]:
+    """The human-style expert's success on the demonstration seeds 1000-1059, per paper task."""
+    return [(f"expert_human_{t}", f"sim expert --task {t} --style human --seeds 1000:1060 --json") for t in TASKS_4]
+
+
+TASKS_4 = ("pour", "brush", "tape_to_drawer", "bottle_upright")
+
+
 def blocked_acceptance() -> list[tuple[str, str]]:
     """Which scenes accept each task's obstacles, seeds 0-59 (the evaluation's seeds 40+ among them)."""
     return [(f"{t}_blocked_scenes", f"sim blocked --task {t} --obstacles {','.join(TASK_OBSTACLES[t])} --seeds 0:60 --json")
@@ -306,6 +314,7 @@ GROUPS = {
     "blocked_pour": lambda: blocked_human("pour"),
     "blocked_brush": lambda: blocked_human("brush"),
     "blocked_acceptance": blocked_acceptance,
+    "expert_styles": expert_styles,
 }
 
 
