@@ -454,7 +454,15 @@ class TeleopController:
         or refused message answers with an error message and changes nothing.
         """
         try:
-            msg = parse_client_message(message)
+            return self.apply(parse_client_message(message), source=source)
+        except MessageError as exc:
+            return ErrorMessage(error=str(exc)).model_dump(mode="json")
+
+    def apply(self, msg: Any, *, source: str = "ws") -> dict[str, Any] | None:
+        """Apply one parsed client message (see :meth:`handle_message`). Twists and gripper
+        commands only set the input under a short lock, so the socket applies them inline and
+        a flood cannot queue behind the simulator; records and resets wait for the sim step."""
+        try:
             if isinstance(msg, TwistMessage):
                 self.twist(msg.linear, msg.angular, source=source)
                 return None

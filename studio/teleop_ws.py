@@ -13,13 +13,13 @@ from __future__ import annotations
 
 import asyncio
 import itertools
-from typing import TYPE_CHECKING, Callable
+from typing import TYPE_CHECKING, Any, Callable
 
 from fastapi import FastAPI, WebSocket, WebSocketDisconnect
 from fastapi.responses import JSONResponse
 from starlette.concurrency import run_in_threadpool
 
-from studio.teleop_messages import ErrorMessage
+from studio.teleop_messages import ErrorMessage, GripperMessage, MessageError, TwistMessage, parse_client_message
 
 if TYPE_CHECKING:
     from studio.teleop import TeleopController
@@ -35,6 +35,18 @@ def _token_of(websocket: WebSocket) -> str:
         return token
     auth = websocket.headers.get("authorization", "")
     return auth[7:].strip() if auth.lower().startswith("bearer ") else ""
+
+
+async def _handle(controller: Any, text: str, source: str) -> dict | None:
+    """Parse and apply one message: motion inline (latest wins, nothing queues behind the
+    simulator during a flood), records and resets on a worker thread (they wait for a step)."""
+    try:
+        msg = parse_client_message(text)
+    except MessageError as exc:
+        return ErrorMessage(error=str(exc)).model_dump(mode="json")
+    if isinstance(msg, (TwistMessage, GripperMessage)):
+        return controller.apply(msg, source=source)
+    return await run_in_threadpool(controller.apply, msg, source=source)
 
 
 async def _refuse(websocket: WebSocket, why: str) -> None:
@@ -104,7 +116,7 @@ def add_teleop_routes(
                 elif len(text) > MAX_MESSAGE_BYTES:
                     reply = ErrorMessage(error=f"message of {len(text)} bytes; the limit is {MAX_MESSAGE_BYTES}").model_dump()
                 else:
-                    reply = await run_in_threadpool(controller.handle_message, text, source=source)
+                    reply = await _handle(controller, text, source)
                 if reply is not None:
                     await send(reply)
         except (WebSocketDisconnect, RuntimeError):

@@ -81,17 +81,17 @@ def test_space_toggles_the_gripper_and_enter_backspace_record(page):
 def test_page_streams_twists_at_30_hz_or_more(page):
     pg, controller = page
     counted = []
-    original = controller.handle_message
+    original = controller.apply
 
     def counting(message, **kw):
         counted.append(time.monotonic())
         return original(message, **kw)
 
-    controller.handle_message = counting  # the route looks the method up per message
+    controller.apply = counting  # the route looks the method up per message
     try:
         time.sleep(1.5)
     finally:
-        del controller.handle_message
+        del controller.apply
     window = [t for t in counted if t > counted[0] + 0.25] if counted else []
     rate = (len(window) - 1) / (window[-1] - window[0]) if len(window) > 1 else 0.0
     assert rate >= 30, f"the page sent {rate:.1f} messages per second"
