@@ -231,12 +231,15 @@ def rgb_baseline() -> list[tuple[str, str]]:
 
 # Issue 18: blocked-path scenes (sim/blocked_path.py, the default placement) and demonstrations
 # with a human's spread (sim/experts.py, the default style). Evaluation scenes are the first ten
-# accepted from seed 40, calibration scenes the first three per obstacle accepted from seed 500.
+# accepted from seed 40, calibration scenes the first accepted from seed 500 (BLOCKED_CALIBRATION).
 BLOCKED_EVAL_SEED = 40
 BLOCKED_SETTINGS = {"pour": ("bottle",), "brush": ("kettle",)}  # the two settings measured so far
 # Two runs trained side by side, one thread each; 60 epochs (about 2,200 optimiser steps on
 # pour's 40 episodes) where the shipped runs had 80, to fit the two in an hour here.
 HUMAN_EPOCHS = {"pour": 60, "brush": 60}
+# Calibration obstacles and accepted scenes per obstacle from seed 500: the kettle fits no pour
+# scene of seeds 500-511 under the rule (0 of 12), so pour calibrates on the bottle alone.
+BLOCKED_CALIBRATION = {"pour": ("bottle", 4), "brush": ("bottle,kettle", 2)}
 TRAIN_1 = TRAIN.replace("--threads 2", "--threads 1")
 
 
@@ -262,8 +265,8 @@ def blocked_human(task: str) -> list[tuple[str, str]]:
         (f"{task}_human_success", f"eval success --task {task} --checkpoint {c} --episodes {EVAL_EPISODES} --json"),
         (f"{task}_probe", f"eval probe --task {task} --checkpoint studio/checkpoints/{task} --json"),
         (f"{task}_human_probe", f"eval probe --task {task} --checkpoint {c} --json"),
-        (f"{task}_human_calibrate", f"eval calibrate --task {task} --checkpoint {c} --obstacles bottle,kettle "
-                                    f"--episodes 3 --rhos {RHO_GRID} --write --json"),
+        (f"{task}_human_calibrate", f"eval calibrate --task {task} --checkpoint {c} --obstacles {BLOCKED_CALIBRATION[task][0]} "
+                                    f"--episodes {BLOCKED_CALIBRATION[task][1]} --rhos {RHO_GRID} --write --json"),
     ]
     if (OUT / f"{task}_human_calibrate.json").exists():  # avoidance uses the calibrated rho
         cmds += [(f"{task}_human_blocked_avoid_{o}", f"eval avoidance --task {task} --checkpoint {c} --obstacle {o} "
