@@ -199,7 +199,7 @@ def iter_scenes(task: str, obstacle: str, start: int = 0) -> Iterator[BlockedSce
 def accepted_scenes(task: str, obstacle: str, start: int, n: int, *,
                     max_tries: int | None = None) -> tuple[list[BlockedScene], list[BlockedScene]]:
     """The first ``n`` accepted scenes from seed ``start`` on, and the rejected seeds skipped on the way."""
-    tries = max_tries if max_tries is not None else 20 * n + 20
+    tries = max_tries if max_tries is not None else 40 * n + 40  # rejections at rest cost a reset, not a run
     accepted: list[BlockedScene] = []
     rejected: list[BlockedScene] = []
     for verdict in iter_scenes(task, obstacle, start):
