@@ -273,6 +273,13 @@ def blocked_human(task: str) -> list[tuple[str, str]]:
                                                      f"--seed {BLOCKED_EVAL_SEED} --episodes {AVOID_EPISODES} "
                                                      "--modes none,noisy,clean --json")
                  for o in BLOCKED_SETTINGS[task]]
+    # At the shipped brush policy's calibrated clean rho (0.3 m) as well: the same push on
+    # both policies, where the blocked calibration's four scenes tied every rho.
+    if task == "brush":
+        cmds += [(f"brush_human_blocked_avoid_{o}_rho03", f"eval avoidance --task brush --checkpoint {c} --obstacle {o} "
+                                                          f"--seed {BLOCKED_EVAL_SEED} --episodes {AVOID_EPISODES} "
+                                                          "--modes none,clean --rho clean=0.3 --json")
+                 for o in BLOCKED_SETTINGS[task]]
     return cmds
 
 
