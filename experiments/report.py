@@ -398,21 +398,24 @@ def rate_ci(k: int, n: int) -> str:
 
 # Blocked-path scenes (issue 18): (policy label, document of task T and obstacle O).
 BLOCKED_POLICIES = (("scripted demos (shipped)", "{t}_blocked_scripted_avoid_{o}"),
-                    ("human-style demos", "{t}_human_blocked_avoid_{o}"))
+                    ("human-style demos", "{t}_human_blocked_avoid_{o}"),
+                    ("human-style demos, clean at rho 0.3", "{t}_human_blocked_avoid_{o}_rho03"))
+OPTIONAL = ("_rho03",)  # rows shown only where the document exists
 BLOCKED_SETTINGS = (("pour", "bottle"), ("brush", "kettle"))
 
 
 def blocked_table() -> None:
     """Per setting and policy, per mode: success, collision-free and both with Wilson 95%
     intervals; the paired count of scenes clean won and lost against unguided."""
-    print("| task | obstacle | policy | mode | rho (m) | success | collision-free | success and collision-free |\n"
-          "|---|---|---|---|---|---|---|---|")
+    print("| task | obstacle | policy | mode | rho (m) | success | collision-free | success and collision-free | steps in contact |\n"
+          "|---|---|---|---|---|---|---|---|---|")
     pairs = []
     for t, o in BLOCKED_SETTINGS:
         for label, pattern in BLOCKED_POLICIES:
             doc = load(pattern.format(t=t, o=o))
             if not doc:
-                print(f"| {t} | {o} | {label} | not run | | | | |")
+                if not pattern.endswith(OPTIONAL):
+                    print(f"| {t} | {o} | {label} | not run | | | | | |")
                 continue
             eps = doc["per_episode"]
             n = len(eps)
@@ -422,7 +425,8 @@ def blocked_table() -> None:
                 rho = "" if m == "none" else f"{doc['results'][i]['guidance']['rho']:g}"
                 both = sum(r["success"] and r["collision_free"] for r in recs)
                 print(f"| {t} | {o} | {label} | {m} | {rho} | {rate_ci(sum(r['success'] for r in recs), n)} | "
-                      f"{rate_ci(sum(r['collision_free'] for r in recs), n)} | **{rate_ci(both, n)}** |")
+                      f"{rate_ci(sum(r['collision_free'] for r in recs), n)} | **{rate_ci(both, n)}** | "
+                      f"{sum(r['collision_steps'] for r in recs)} |")
             if "clean" in modes and "none" in modes:
                 ci, ni = modes.index("clean"), modes.index("none")
                 good = [ep[ci]["success"] and ep[ci]["collision_free"] for ep in eps]
