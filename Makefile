@@ -24,8 +24,9 @@ $(STAMP): pyproject.toml
 	$(PIP) install -q -e '.[dev]'
 	@touch $(STAMP)
 
-# The whole suite (what CI runs): budget 10 minutes on 2 quiet cores. test-quick leaves out the
-# tests marked slow (closed-loop rates, Chromium, physics acceptance checks) for the edit loop.
+# The whole suite (what CI runs): budget 10 minutes on 2 quiet cores; measured 15.5 min
+# (499 tests, 2026-12-17, a quiet 2-core AMD EPYC), so it is over budget. test-quick leaves
+# out the tests marked slow (closed-loop rates, Chromium, physics acceptance checks).
 test: setup
 	$(PY) -m pytest tests
 
