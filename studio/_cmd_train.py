@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -116,6 +117,7 @@ def _train(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise CliError(str(exc)) from None
     run_dir = Path(args.out)
+    created = not run_dir.exists()
     run_dir.mkdir(parents=True, exist_ok=True)
     provenance = {"store": info["path"], "task": args.task, "episodes": indices,
                   "steps": int(sum(len(e["action"]) for e in episodes)), "obs": args.obs,
@@ -127,7 +129,9 @@ def _train(args: argparse.Namespace) -> int:
             lr=args.lr, progress=not args.no_progress, threads=args.threads,
             checkpoint_every=args.checkpoint_every, fp16_weights=args.fp16, init=args.init,
         )
-    except ValueError as exc:
+    except ValueError as exc:  # a bad --init checkpoint and the like: nothing was trained
+        if created:
+            shutil.rmtree(run_dir, ignore_errors=True)  # leave no half-made run folder behind
         raise CliError(str(exc)) from None
     log = [json.loads(line) for line in (run_dir / "log.jsonl").read_text().splitlines() if line]
     doc = {

@@ -238,3 +238,10 @@ def test_a_file_name_over_the_os_limit_is_a_clear_error(tmp_path: Path, command:
     args = [path] if command == "info" else ["--task", TASK, "--episodes", 1, "--out", path, "--no-progress"]
     proc = run_cli("demos", command, *args, "--json", expect=2)
     assert "File name too long" in json.loads(proc.stdout)["error"] and "Traceback" not in proc.stderr
+
+
+def test_a_failed_train_init_leaves_no_run_folder(store_path: Path, tmp_path: Path) -> None:
+    run = tmp_path / "never"
+    err = json.loads(run_cli("train", "--task", TASK, "--demos", store_path, "--out", run, "--epochs", 1,
+                             "--init", tmp_path / "no-such-checkpoint", "--json", expect=2).stdout)["error"]
+    assert "no-such-checkpoint" in err and not run.exists()
