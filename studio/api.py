@@ -28,6 +28,7 @@ from fastapi import Depends, FastAPI, HTTPException, Request
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, RedirectResponse
 from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel, ConfigDict, Field, create_model, model_validator
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from policy import GUIDANCE_MODES, GuidanceParams
 from policy.config import C_OB_KINDS, COST_KINDS
@@ -234,6 +235,18 @@ def create_api(studio: Any) -> FastAPI:
                     limiter.failed(client)
                 return JSONResponse(status_code=403, content={"detail": refusal})
         return await call_next(request)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        """FastAPI's own JSON errors, except that a 405 names every method the path takes: a
+        path served by two routes (GET and PUT /api/guidance) said ``Allow: GET``."""
+        if exc.status_code == 405:
+            allowed = sorted({m for r in app.routes if getattr(r, "methods", None) and r.path_regex.match(request.url.path)
+                              for m in r.methods})
+            return JSONResponse(status_code=405, headers={"Allow": ", ".join(allowed)},
+                                content={"detail": f"{request.method} is not served here; use {', '.join(allowed)}"})
+        return JSONResponse(status_code=exc.status_code, content={"detail": exc.detail},
+                            headers=getattr(exc, "headers", None))
 
     @app.exception_handler(RequestValidationError)
     async def _invalid(request: Request, exc: RequestValidationError) -> JSONResponse:

@@ -399,3 +399,10 @@ def test_guidance_types_are_strict_and_bounds_are_in_the_schema(http) -> None:
     assert http.put("/api/guidance", json={"rho": 0}, headers=AUTH).status_code == 200  # an integer is a number
     window = http.get("/openapi.json").json()["components"]["schemas"]["Guidance"]["properties"]["window"]
     assert "minimum" in str(window) or "exclusiveMinimum" in str(window), window
+
+
+def test_a_405_names_every_method_of_the_path(http) -> None:
+    r = http.delete("/api/guidance", headers=AUTH)
+    assert r.status_code == 405 and set(r.headers["allow"].split(", ")) >= {"GET", "PUT"}, r.headers
+    assert "PUT" in r.json()["detail"]
+    assert http.get("/api/no-such-route").status_code == 404  # other errors keep FastAPI's JSON
