@@ -1,7 +1,7 @@
 """The simulated workcell: pybullet physics and rendering, a Franka Panda, the object
 library, calibrated cameras, object-centric perception and the tasks.
 
-Imports no other package of this project (DESIGN.md's dependency direction).
+Imports no other package of this project (the dependency direction in README.md, checked by tests/test_layering.py).
 """
 
 from sim.camera import VIEWS, Camera, Intrinsics, make_camera

@@ -1,6 +1,6 @@
 """Typed data the workcell hands out: robot state, observations, step info.
 
-Shapes use DESIGN.md's letters: ``N`` points per cloud, ``Ds = 10`` state
+Shapes use the project's letters (README.md, policy/diffusion.py): ``N`` points per cloud, ``Ds = 10`` state
 (end-effector position 3, rotation 6-D 6, gripper opening 1), ``Da = 10`` action
 (end-effector target position 3, rotation 6-D 6, gripper command 1). World frame: robot
 base at the origin, x forward across the table, y to the robot's left, z up, metres.

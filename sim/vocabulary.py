@@ -1,4 +1,4 @@
-"""The object vocabulary: categories and colour names (one source for both; DESIGN.md).
+"""The object vocabulary: categories and colour names (one source for both; never rename a category).
 
 Every object in a scene has a unique ``name`` (``bowl``, ``bottle_2``), a ``category`` from
 :data:`CATEGORIES`, a colour name from :data:`COLORS`, and a pose. Categories are only ever
@@ -8,7 +8,7 @@ added, never renamed.
 from __future__ import annotations
 
 CATEGORIES: tuple[str, ...] = (
-    # DESIGN.md's list.
+    # The project's fixed list.
     "bowl", "pan", "bottle", "mug", "box", "kettle", "phone", "laptop", "tape", "drawer",
     "brush", "cube", "button", "bin", "plate", "can", "cup", "block",
     # Added for tasks: the reach target of RLBench's reach_target; small spheres poured
