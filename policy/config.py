@@ -14,7 +14,9 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
-GUIDANCE_MODES = ("none", "noisy", "clean")
+# none: unguided; noisy: the cost on A_k (MPD, EDMP); clean: on A_0|k (the paper); project: the plan
+# sampled unguided, then moved out of a clearance margin (beyond the paper, policy/projection.py).
+GUIDANCE_MODES = ("none", "noisy", "clean", "project")
 GRAD_KINDS = ("exact", "cheap")
 SCHEDULERS = ("ddpm", "ddim")
 # What the cost measures against C_ob: "ee", the end-effector's waypoints (the paper); "carried",
@@ -91,6 +93,17 @@ class GuidanceParams:
     # "per_waypoint": each waypoint's nearest obstacle point, so a trajectory that runs past
     # the far side of a large obstacle is pushed from the side it runs through.
     c_ob: str = "once"
+    # Mode "project" (beyond the paper): metres every part that moves with the robot (grasp
+    # point, held object, arm links) keeps from the obstacle's points after the correction.
+    margin: float = 0.04
+    # Smoothness beta of the correction's metric M = I + beta L^T L (0: waypoint by waypoint).
+    smooth: float = 20.0
+    # Keep the detour side chosen at the first intrusion between inferences.
+    hysteresis: bool = True
+    # Check the arm's links too (spheres through inverse kinematics of each waypoint).
+    arm: bool = True
+    # Executed action steps while a correction is active; None = the policy's own.
+    execute: int | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in GUIDANCE_MODES:
@@ -115,18 +128,31 @@ class GuidanceParams:
             not isinstance(self.window, int) or isinstance(self.window, bool) or self.window < 1
         ):
             raise ValueError(f"guidance window must be a positive integer or None, got {self.window=!r}")
-        for name in ("xy_only", "last_step"):
+        if _bad_number(self.margin) or not 0 < self.margin <= 0.3:
+            raise ValueError(f"guidance margin must be metres in (0, 0.3], got {self.margin=!r}")
+        if _bad_number(self.smooth) or not 0 <= self.smooth <= 1000:
+            raise ValueError(f"guidance smooth must be a number in 0..1000, got {self.smooth=!r}")
+        if self.execute is not None and (
+            not isinstance(self.execute, int) or isinstance(self.execute, bool) or not 1 <= self.execute <= 64
+        ):
+            raise ValueError(f"guidance execute must be an integer in 1..64 or None, got {self.execute=!r}")
+        for name in ("xy_only", "last_step", "hysteresis", "arm"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"guidance {name} must be true or false, got {name}={getattr(self, name)!r}")
 
     @property
     def active(self) -> bool:
         """Whether this guidance changes anything at all."""
-        return self.mode != "none" and self.rho > 0
+        return self.mode == "project" or (self.mode != "none" and self.rho > 0)
+
+    @property
+    def projects(self) -> bool:
+        """Whether the sampled plan is corrected after denoising (mode ``project``)."""
+        return self.mode == "project"
 
     def guides_step(self, index: int, n_steps: int) -> bool:
         """Whether denoising step ``index`` (0 = first, ``n_steps - 1`` = final) is guided."""
-        if not self.active:
+        if not self.active or self.projects:
             return False
         if index == n_steps - 1 and not self.last_step:
             return False
@@ -145,7 +171,7 @@ class GuidanceParams:
         """Build from a mapping; missing keys take defaults, unknown keys are an error."""
         _check_known(cls, data)
         values = dict(data)
-        for name in ("rho", "q_star", "clip"):
+        for name in ("rho", "q_star", "clip", "margin", "smooth"):
             if isinstance(values.get(name), int) and not isinstance(values.get(name), bool):
                 values[name] = float(values[name])
         return cls(**values)

@@ -37,6 +37,7 @@ from .encoders import area_resize, build_encoder
 from .guidance import (CLOUD_POINTS, body_offsets, clip_per_waypoint, hinge_cost, hinge_cost_grad,
                        nearest_obstacle_points)
 from .normalizer import LinearNormalizer
+from .projection import Bodies, Projection, project
 from .unet import ConditionalUnet1D
 
 # Keys of observation and episode mappings.
@@ -50,6 +51,9 @@ OBS_KEY = {"points": POINTS, "scene": SCENE_POINTS, "rgb": IMAGE}
 
 # A denoiser backend: (A_k (B, Ta, Da), timestep (B,), global_cond (B, G)) -> (B, Ta, Da).
 Denoiser = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
+# The arm's link spheres of one member's plan: (member, plan (Ta, Da) world) -> (Ta, S, 3) offsets of
+# the sphere centres from each waypoint's grasp point (the caller's inverse kinematics), or None.
+ArmSpheres = Callable[[int, np.ndarray], "np.ndarray | None"]
 
 
 def make_scheduler(config: PolicyConfig, kind: str, steps: int, *, clip_range: float) -> DDPMScheduler | DDIMScheduler:
@@ -110,11 +114,17 @@ class SampleHistory:
 
 @dataclass
 class SampleResult:
-    """What :meth:`DiffusionPolicyModel.sample` returns: ``actions (B, Ta, Da)`` in world units."""
+    """What :meth:`DiffusionPolicyModel.sample` returns: ``actions (B, Ta, Da)`` in world units.
+
+    ``sampled`` holds the plans as denoised, before a ``project`` member's correction (the same
+    array as ``actions`` when no member projects); ``projection`` per member what the correction
+    did (None for members that do not project, or see no obstacle)."""
 
     actions: np.ndarray
     history: SampleHistory | None = None
     extra: dict[str, Any] = field(default_factory=dict)
+    sampled: np.ndarray | None = None
+    projection: list[Projection | None] = field(default_factory=list)
 
 
 class DiffusionPolicyModel(nn.Module):
@@ -230,6 +240,9 @@ class DiffusionPolicyModel(nn.Module):
         cond: torch.Tensor | None = None,
         carried: np.ndarray | torch.Tensor | None = None,
         obstacle_cloud: np.ndarray | torch.Tensor | None = None,
+        arm: ArmSpheres | None = None,
+        sides: Sequence[np.ndarray | None] | None = None,
+        anchors: np.ndarray | None = None,
     ) -> SampleResult:
         """Draw ``B`` action trajectories, each member with its own guidance.
 
@@ -249,7 +262,14 @@ class DiffusionPolicyModel(nn.Module):
             obstacle_cloud: ``(B, K, 3)`` obstacle points per member (at most
                 :data:`policy.guidance.CLOUD_POINTS`, :func:`policy.guidance.subsample_cloud`;
                 pad by repeating a point); required when a guided member's ``c_ob`` is
-                ``per_waypoint``. ``c_ob`` stays the point shown and used by ``once`` members.
+                ``per_waypoint`` or whose mode is ``project``. ``c_ob`` stays the point shown and
+                used by ``once`` members.
+            arm: for ``project`` members with ``arm`` set, the arm's link spheres of a plan
+                (:data:`ArmSpheres`); None checks the grasp point and the held object only.
+            sides: per member, the detour side a ``project`` member kept from its last inference
+                (:attr:`policy.projection.Projection.side`), or None.
+            anchors: ``(B, 3)`` where each member's robot was last sent (the projection starts
+                its correction there); None: the sampled plan's own first waypoint.
 
         Returns:
             :class:`SampleResult` with ``actions (B, Ta, Da)`` in world units.
@@ -330,6 +350,11 @@ class DiffusionPolicyModel(nn.Module):
             a_k = a_prev.detach()
 
         actions = norm.unnormalize(a_k).numpy()
+        sampled = actions
+        projections: list[Projection | None] = [None] * b
+        if any(p.projects for p in params) and cloud is not None:
+            sampled = actions.copy()
+            actions, projections = self._project(actions, params, cloud, held, arm, sides, anchors)
         history = None
         if return_history:
             history = SampleHistory(
@@ -341,7 +366,28 @@ class DiffusionPolicyModel(nn.Module):
                 guidance=[p.to_dict() for p in params],
                 c_ob=None if c_ob_t is None else c_ob_t.numpy(),
             )
-        return SampleResult(actions=actions, history=history)
+        return SampleResult(actions=actions, history=history, sampled=sampled, projection=projections)
+
+    def _project(self, actions: np.ndarray, params: list[GuidanceParams], cloud: torch.Tensor,
+                 held: torch.Tensor | None, arm: ArmSpheres | None, sides: Sequence[Any] | None,
+                 anchors: np.ndarray | None) -> tuple[np.ndarray, list[Projection | None]]:
+        """Each ``project`` member's plan moved out of its margin (:func:`policy.projection.project`)."""
+        cfg = self.config
+        out = actions.copy()
+        found: list[Projection | None] = [None] * len(params)
+        for i, p in enumerate(params):
+            if not p.projects:
+                continue
+            pts = np.zeros((0, 3), np.float32) if held is None else held[i].numpy()
+            pts = pts[np.abs(pts).sum(axis=1) > 0]  # the zero rows pad members that hold less
+            spheres = arm(i, actions[i]) if (arm is not None and p.arm) else None
+            found[i] = project(
+                actions[i], cloud[i].numpy(), Bodies(held=pts, arm=spheres), margin=p.margin, smooth=p.smooth,
+                start=cfg.n_obs_steps - 1, n_execute=p.execute or cfg.n_action_steps,
+                side=None if sides is None else sides[i], hysteresis=p.hysteresis,
+                anchor=None if anchors is None else anchors[i])
+            out[i] = found[i].actions
+        return out, found
 
     def _guidance_gradient(
         self,
@@ -425,7 +471,7 @@ class DiffusionPolicyModel(nn.Module):
     @staticmethod
     def _member_c_ob(c_ob: Any, b: int, params: list[GuidanceParams]) -> torch.Tensor | None:
         if c_ob is None:
-            if any(p.active for p in params):
+            if any(p.active and not p.projects for p in params):
                 raise ValueError("guided sampling needs c_ob, the closest obstacle point (3,) or (B, 3)")
             return None
         c = torch.as_tensor(np.asarray(c_ob, dtype=np.float32))
@@ -438,10 +484,12 @@ class DiffusionPolicyModel(nn.Module):
     @staticmethod
     def _member_carried(carried: Any, b: int, params: list[GuidanceParams]) -> torch.Tensor | None:
         """``(B, J, 3)`` held points, zeroed for members whose cost is the end effector's alone."""
-        use = torch.tensor([p.cost == "carried" and p.active for p in params])
+        use = torch.tensor([(p.cost == "carried" or p.projects) and p.active for p in params])
         if not bool(use.any()):
             return None
         if carried is None:
+            if not any(p.cost == "carried" and p.active and not p.projects for p in params):
+                return None  # a project member without held points checks the grasp point alone
             raise ValueError("guidance cost 'carried' needs the held object's points: carried=(B, J, 3) in the "
                              "end-effector frame (policy.guidance.carried_offsets), J = 0 when nothing is held")
         c = torch.as_tensor(np.asarray(carried, dtype=np.float32))
@@ -451,12 +499,14 @@ class DiffusionPolicyModel(nn.Module):
 
     @staticmethod
     def _member_cloud(cloud: Any, b: int, params: list[GuidanceParams]) -> tuple[torch.Tensor | None, torch.Tensor]:
-        """``(B, K, 3)`` obstacle points (None when no guided member measures per waypoint) and
-        which members do."""
-        per_wp = torch.tensor([p.c_ob == "per_waypoint" and p.active for p in params])
-        if not bool(per_wp.any()):
+        """``(B, K, 3)`` obstacle points (None when no guided member measures per waypoint or
+        projects) and which members measure per waypoint."""
+        per_wp = torch.tensor([p.c_ob == "per_waypoint" and p.active and not p.projects for p in params])
+        if not bool(per_wp.any()) and not any(p.projects for p in params):
             return None, per_wp
         if cloud is None:
+            if not bool(per_wp.any()):
+                return None, per_wp  # project members with no obstacle keep the sampled plan
             raise ValueError("guidance c_ob 'per_waypoint' needs the obstacle points: obstacle_cloud=(B, K, 3), "
                              "at most policy.guidance.CLOUD_POINTS per member (policy.guidance.subsample_cloud)")
         c = torch.as_tensor(np.array(cloud, dtype=np.float32))

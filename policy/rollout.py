@@ -22,7 +22,8 @@ import torch
 
 from .config import GuidanceParams
 from .diffusion import OBS_KEY, STATE, Denoiser, DiffusionPolicyModel, SampleResult
-from .guidance import carried_offsets, closest_obstacle_point, subsample_cloud
+from .inputs import batch_inputs, member_inputs
+from .projection import executed_steps
 
 
 class Policy:
@@ -47,6 +48,8 @@ class Policy:
         self._actions: deque[np.ndarray] = deque()
         self.last_result: SampleResult | None = None
         self.last_c_ob: np.ndarray | None = None
+        self._side: np.ndarray | None = None  # the project mode's detour side, kept between inferences
+        self._last: np.ndarray | None = None  # the last queued action's position (the projection's anchor)
 
     def reset(self) -> None:
         """Forget the observation history and the queued actions (call at episode start)."""
@@ -54,6 +57,8 @@ class Policy:
         self._actions.clear()
         self.last_result = None
         self.last_c_ob = None
+        self._side = None
+        self._last = None
 
     def select_action(
         self,
@@ -71,7 +76,7 @@ class Policy:
             guidance: overrides the wrapper's guidance when this call runs an inference.
             obstacle_points: ``(M, 3)`` union of obstacle clouds; None or empty = unguided.
             carried_points: ``(J, 3)`` world points of the held object, for guidance whose
-                ``cost`` is ``carried`` (None or empty: nothing held).
+                ``cost`` is ``carried`` or whose mode is ``project`` (None or empty: nothing held).
 
         Returns:
             ``(Da,)`` absolute action: position (3), rotation 6-D (6), gripper command (1).
@@ -92,26 +97,23 @@ class Policy:
         history = list(self._obs)
         history = [history[0]] * (self.config.n_obs_steps - len(history)) + history  # pad at episode start
         batch = {k: np.stack([h[k] for h in history])[None] for k in history[0]}  # (1, To, ...)
-        c_ob, carried, cloud = None, None, None
         state = history[-1][STATE]
-        if obstacle_points is not None and len(obstacle_points) > 0 and guidance.active:
-            held = np.zeros((0, 3), np.float32)
-            if guidance.cost == "carried" and carried_points is not None:
-                held = np.asarray(carried_points, np.float32)  # closest_obstacle_point checks its shape
-            c_ob = closest_obstacle_point(obstacle_points, state[:3], held)
-            carried = carried_offsets(held, state[:3], state[3:9])[None]  # (1, J, 3)
-            if guidance.c_ob == "per_waypoint":
-                cloud = subsample_cloud(obstacle_points)[None]  # (1, K, 3)
-        else:
-            guidance = guidance.replace(mode="none")
+        member = member_inputs(guidance, obstacle_points, state[:3], state[3:9], carried_points)
+        params, c_ob, carried, cloud = batch_inputs([member], state[None, :3])
         seed = int(self._rng.integers(0, 2**62))
         with torch.no_grad():
             cond = self.model.encode_obs(batch)
         result = self.model.sample(
-            batch, guidance=guidance, c_ob=c_ob, seed=seed, return_history=self.record_history,
-            denoiser=self.denoiser, cond=cond, carried=carried, obstacle_cloud=cloud,
+            batch, guidance=params, c_ob=c_ob, seed=seed, return_history=self.record_history,
+            denoiser=self.denoiser, cond=cond, carried=carried, obstacle_cloud=cloud, sides=[self._side],
+            anchors=None if self._last is None else self._last[None],
         )
-        self.last_result, self.last_c_ob = result, c_ob
+        self.last_result, self.last_c_ob = result, None if c_ob is None else c_ob[0]
         start = self.config.n_obs_steps - 1
-        for action in result.actions[0, start : start + self.config.n_action_steps]:
+        n = executed_steps(self.config.n_action_steps, params, result.projection)
+        projection = result.projection[0] if result.projection else None
+        if projection is not None:
+            self._side = projection.side
+        for action in result.actions[0, start : start + n]:
             self._actions.append(action.astype(np.float32))
+        self._last = result.actions[0, start + n - 1, :3].astype(np.float64)

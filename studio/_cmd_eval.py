@@ -11,7 +11,7 @@ import time
 
 from studio.cli import CliError, add_json_flag, emit
 
-MODES = ("none", "noisy", "clean")
+MODES = ("none", "noisy", "clean", "project")  # project: beyond the paper (policy/projection.py)
 
 
 def _checkpoint(args: argparse.Namespace) -> str:
@@ -170,6 +170,8 @@ def _guidance_flags(args: argparse.Namespace) -> dict:
         "q_star": args.q_star, "steps": args.steps, "scheduler": args.scheduler, "grad": args.grad,
         "clip": args.clip, "window": args.window, "xy_only": True if args.xy_only else None,
         "last_step": False if args.no_last_step else None, "cost": args.cost, "c_ob": args.c_ob,
+        "margin": args.margin, "smooth": args.smooth, "execute": args.execute,
+        "hysteresis": False if args.no_hysteresis else None, "arm": False if args.no_arm else None,
     }.items() if v is not None}
 
 
@@ -180,7 +182,7 @@ def _calibrate(args: argparse.Namespace) -> int:
 
     ckpt = _check(args)
     modes = [m.strip() for m in args.modes.split(",") if m.strip()]
-    if not modes or any(m not in MODES[1:] for m in modes):
+    if not modes or any(m not in ("noisy", "clean") for m in modes):
         raise CliError(f"--modes takes the guided modes noisy, clean (comma-separated), got {args.modes!r}")
     obstacles = [o.strip() for o in args.obstacles.split(",") if o.strip()]
     if not obstacles:
@@ -345,3 +347,9 @@ def _guidance_args(a: argparse.ArgumentParser) -> None:
     a.add_argument("--c-ob", choices=["once", "per_waypoint"], default=None,
                    help="once: one obstacle point per inference, nearest the end effector (the paper); "
                         "per_waypoint: each waypoint's own nearest obstacle point")
+    project = a.add_argument_group("mode project (beyond the paper: the sampled plan moved out of a margin)")
+    project.add_argument("--margin", type=float, default=None, help="metres every moving part keeps from the obstacle")
+    project.add_argument("--smooth", type=float, default=None, help="smoothness beta of the correction (0: none)")
+    project.add_argument("--execute", type=int, default=None, help="executed steps while a correction is active")
+    project.add_argument("--no-hysteresis", action="store_true", help="choose the detour side afresh every inference")
+    project.add_argument("--no-arm", action="store_true", help="check the grasp point and the held object only")

@@ -80,7 +80,7 @@ def _episode_chunk(spec: EvalSpec, seeds: Sequence[int]) -> list[list[dict[str, 
                 {"seed": int(seed), "mode": m, "success": bool(f.success), "steps": f.step,
                  "collision_steps": f.collisions, "collision_parts": f.collision_parts, "collision_free": f.collisions == 0,
                  "min_clearance": None if not math.isfinite(f.min_clearance) else round(f.min_clearance, 4),
-                 "reason": f.reason}
+                 "reason": f.reason, "max_step": round(f.max_step, 4)}
                 for m, f in zip(spec.modes, figures)
             ])
     finally:

@@ -30,9 +30,11 @@ from typing import Any, Iterable, Sequence
 import numpy as np
 import torch
 
-from policy import STATE, DiffusionPolicyModel, GuidanceParams, SampleResult, closest_obstacle_point
+from policy import STATE, DiffusionPolicyModel, GuidanceParams, SampleResult
 from policy.diffusion import OBS_KEY
-from policy.guidance import CLOUD_POINTS, carried_offsets, subsample_cloud
+from policy.guidance import carried_offsets
+from policy.inputs import batch_inputs, member_inputs, uses_held
+from policy.projection import Projection, executed_steps
 
 # The held object, as perception sees it: the movable target whose segmented cloud has a point
 # within HOLD_RADIUS of the grasp point while the fingers are closed past HOLD_OPENING (fully
@@ -117,6 +119,7 @@ class SideFigures:
     success: bool = False
     done: bool = False
     reason: str | None = None
+    max_step: float = 0.0  # metres, the largest move between two consecutive commanded positions
 
     def collisions_text(self) -> str:
         return collisions_text(self.collisions, self.collision_parts)
@@ -127,7 +130,7 @@ class SideFigures:
         return {"step": self.step, "collisions": self.collisions, "collision_parts": dict(self.collision_parts),
                 "min_clearance": finite(self.min_clearance),
                 "clearance": finite(self.clearance), "success": self.success, "done": self.done,
-                "reason": self.reason}
+                "reason": self.reason, "max_step": round(float(self.max_step), 4)}
 
 
 @dataclass
@@ -144,7 +147,9 @@ class Inference:
         control_step: the control step at which it ran.
         wall_s: seconds the sample call took.
         start: index of the first executed action in the horizon (``To - 1``).
-        n_executed: executed action steps ``Tx``.
+        n_executed: executed action steps (``Tx``, fewer while a projected plan verifies only
+            its first waypoints).
+        projection: per side, what the ``project`` mode's correction did (None: not projected).
     """
 
     result: SampleResult
@@ -156,6 +161,7 @@ class Inference:
     start: int
     n_executed: int
     held: list[str | None] = field(default_factory=list)
+    projection: list[Projection | None] = field(default_factory=list)
 
 
 @dataclass
@@ -166,6 +172,17 @@ class _Side:
     obs: Any = None  # latest sim.Observation
     figures: SideFigures = field(default_factory=SideFigures)
     trail: list[np.ndarray] = field(default_factory=list)  # executed end-effector positions
+    last_command: np.ndarray | None = None  # the last commanded position (for SideFigures.max_step)
+    # The held object as last seen in the hand: its name and points in the end-effector frame,
+    # kept while the fingers stay closed (the hand hides a lifted brush's handle from the camera).
+    held_name: str | None = None
+    held_offsets: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.float32))
+    detour_side: np.ndarray | None = None  # the project mode's chosen side, kept between inferences
+
+    def forget(self) -> None:
+        """Drop what is kept between inferences (at a reset)."""
+        self.held_name, self.held_offsets, self.detour_side = None, np.zeros((0, 3), np.float32), None
+        self.last_command = None
 
 
 class ClosedLoop:
@@ -208,6 +225,7 @@ class ClosedLoop:
         self.n_inferences = 0
         self.control_step = 0
         self.sim_time = 0.0
+        self._shadow: Any = None  # sim.arm_shadow.ArmShadow, made at the first projection with the arm
 
     # ----- set-up -----
     @property
@@ -235,6 +253,7 @@ class ClosedLoop:
             side.history.append(self._policy_step(side.obs))
             side.figures = SideFigures()
             side.trail = [side.obs.robot.ee_position.copy()]
+            side.forget()
         self._queue.clear()
         self._rng = np.random.default_rng(self._seed if noise_seed is None else noise_seed)
         self.last_inference = None
@@ -291,51 +310,71 @@ class ClosedLoop:
             cond = self.model.encode_obs(obs)
         result = self.model.sample(obs, guidance=params, c_ob=c_ob, seed=seed,
                                    return_history=self.record_history, cond=cond, carried=carried,
-                                   obstacle_cloud=cloud)
+                                   obstacle_cloud=cloud, arm=self._arm_spheres,
+                                   sides=[s.detour_side for s in self.sides],
+                                   anchors=np.stack([s.obs.robot.ee_position if s.last_command is None else s.last_command
+                                                     for s in self.sides]))
         wall = time.perf_counter() - t0
         start = to - 1
-        for row in range(cfg.n_action_steps):
+        projections = result.projection or [None] * len(self.sides)
+        for side, proj in zip(self.sides, projections):
+            if proj is not None:
+                side.detour_side = proj.side
+        n = executed_steps(cfg.n_action_steps, params, projections)  # the sides run in lockstep
+        for row in range(n):
             self._queue.append(result.actions[:, start + row].astype(np.float32))  # (B, Da)
         self.n_inferences += 1
-        self.last_inference = Inference(result, params, c_ob, ee, self.control_step, wall, start,
-                                        cfg.n_action_steps, held)
+        self.last_inference = Inference(result, params, c_ob, ee, self.control_step, wall, start, n, held,
+                                        list(projections))
         return self.last_inference
+
+    def _arm_spheres(self, member: int, plan: np.ndarray) -> np.ndarray:
+        """The arm's link spheres along ``plan`` for side ``member`` (offsets from each waypoint's
+        grasp point), from a kinematic copy of the arm started at that side's joints now."""
+        if self._shadow is None:
+            from sim.arm_shadow import ArmShadow
+
+            self._shadow = ArmShadow()
+        return self._shadow.spheres(self.sides[member].obs.robot.joint_positions, plan)
 
     def _member_guidance(
         self, ee: np.ndarray
     ) -> tuple[list[GuidanceParams], np.ndarray | None, np.ndarray | None, list[str | None], np.ndarray | None]:
-        """Per side: its guidance, ``C_ob``, for the carried cost the held object's points
-        (end-effector frame, zero-padded to ``(B, J, 3)``) and name, and for ``c_ob =
-        per_waypoint`` the obstacle cloud (``(B, K, 3)``, padded by repeating a point)."""
+        """Per side (:func:`policy.inputs.member_inputs`): its guidance, ``C_ob``, the held object's
+        points (end-effector frame, zero-padded to ``(B, J, 3)``) and name when its guidance measures
+        them, and the obstacle cloud (``(B, K, 3)``, padded by repeating a point)."""
         first = self.sides[0].guidance
-        params, c_obs, offsets, held, clouds = [], [], [], [], []
-        for side, ee_i in zip(self.sides, ee):
+        members, held = [], []
+        for side in self.sides:
             g = side.guidance.replace(scheduler=first.scheduler, steps=first.steps)
-            cloud = side.obs.obstacle_points
-            name, pts = None, np.zeros((0, 3), np.float32)
-            if cloud is not None and len(cloud) > 0 and g.active and g.cost == "carried":
-                name, pts = held_object(side.obs, _movable_targets(side.env))
-            if cloud is not None and len(cloud) > 0:
-                c_obs.append(closest_obstacle_point(cloud, ee_i, pts))
-                clouds.append(subsample_cloud(cloud, CLOUD_POINTS))
-            else:
-                c_obs.append(None)
-                clouds.append(ee_i[None].astype(np.float32))  # never read: this side is unguided
-                g = g.replace(mode="none")
             robot = side.obs.robot
-            offsets.append(carried_offsets(pts, robot.ee_position, robot.ee_rot6d))
-            params.append(g)
+            name, pts = None, None
+            if uses_held(g) and len(side.obs.obstacle_points) > 0:
+                name, pts = self._held(side)
+            members.append(member_inputs(g, side.obs.obstacle_points, robot.ee_position, robot.ee_rot6d, pts))
             held.append(name)
-        if all(c is None for c in c_obs):
-            return params, None, None, held, None
-        c_ob = np.stack([c if c is not None else e for c, e in zip(c_obs, ee)]).astype(np.float32)
-        j = max(len(o) for o in offsets)  # 0 when nothing is held: then the cost is the end effector's
-        carried = np.zeros((len(offsets), j, 3), np.float32)
-        for i, o in enumerate(offsets):
-            carried[i, : len(o)] = o
-        k = max(len(c) for c in clouds)
-        cloud = np.stack([np.concatenate([c, np.repeat(c[:1], k - len(c), axis=0)]) for c in clouds])
-        return params, c_ob, carried, held, cloud.astype(np.float32)
+        params, c_ob, carried, cloud = batch_inputs(members, ee)
+        return params, c_ob, carried, held, cloud
+
+    def _held(self, side: _Side) -> tuple[str | None, np.ndarray]:
+        """The held object's name and world points for ``side``: what perception finds in the hand
+        now, or, once perception loses it (the hand hides a lifted object), the points found at
+        the grasp, carried with the end effector until the fingers open."""
+        robot = side.obs.robot
+        if robot.gripper_opening > HOLD_OPENING:
+            side.held_name, side.held_offsets = None, np.zeros((0, 3), np.float32)
+            return None, side.held_offsets
+        name, pts = held_object(side.obs, _movable_targets(side.env))
+        if name is not None and (name != side.held_name or len(pts) >= len(side.held_offsets)):
+            side.held_name = name
+            side.held_offsets = carried_offsets(pts, robot.ee_position, robot.ee_rot6d)
+            return name, pts
+        if side.held_name is None:
+            return None, pts
+        from policy.projection import rotations_from_6d
+
+        rot = rotations_from_6d(np.asarray(robot.ee_rot6d, np.float64))
+        return side.held_name, (side.held_offsets @ rot.T + robot.ee_position).astype(np.float32)
 
     def step(self) -> list[Any]:
         """One control step on every side that is not done (an inference first when needed).
@@ -355,6 +394,9 @@ class ClosedLoop:
             side.history.append(self._policy_step(side.obs))
             side.trail.append(side.obs.robot.ee_position.copy())
             f = side.figures
+            if side.last_command is not None:
+                f.max_step = max(f.max_step, float(np.linalg.norm(action[:3] - side.last_command)))
+            side.last_command = np.asarray(action[:3], np.float64).copy()
             f.step += 1
             f.collisions = side.env.collision_steps
             f.collision_parts = side.env.collision_parts
