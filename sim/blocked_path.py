@@ -20,12 +20,22 @@ no detour is asked for. This rule (``blocked``) places and then checks, in the r
 
 A rejected seed is skipped, never slid. :func:`accepted_scenes` lists the first N accepted
 scenes from a seed on; each names its seed, where the obstacle stands and which detour worked.
+
+The verdicts are a fixed, listed set: ``sim/data/blocked/<task>_<obstacle>.json`` holds every
+seed's verdict found so far (``lan-o3dp sim blocked --write``), under the rule's parameters
+(:data:`RULE`). Where a list covers a seed and its rule matches, the verdict is read from it,
+so every machine evaluates the same scenes (the acceptance runs chaotic physics, which float
+differences between CPUs can change) and brush's 1-in-30 acceptance costs a file read, not
+an hour of experts. Seeds beyond the list are checked in the physics as before.
 """
 
 from __future__ import annotations
 
+import json
 import math
+import os
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Any, Iterator
 
 import numpy as np
@@ -41,6 +51,9 @@ BAND = (0.35, 0.65)  # arc-length fractions of the transfer path
 BLOCK_HEIGHT = 0.20  # metres a stood-up flat obstacle reaches: above the carried objects' lowest points
 CLEARANCE = 0.03  # metres beyond the held object's extent
 DETOUR_MARGIN = 0.05  # metres the detour expert's held object keeps from the obstacle's bounding circle
+# The rule's parameters: a listed verdict counts only under the same ones.
+RULE = {"band": list(BAND), "block_height": BLOCK_HEIGHT, "clearance": CLEARANCE, "detour_margin": DETOUR_MARGIN}
+LISTS = Path(__file__).resolve().parent / "data" / "blocked"
 
 
 @dataclass
@@ -70,6 +83,43 @@ class BlockedScene:
         d["at"] = [round(v, 4) for v in self.at]
         d["orientation"] = [round(v, 6) for v in self.orientation]
         return d
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "BlockedScene":
+        d = dict(data)
+        d["at"], d["orientation"] = tuple(d["at"]), tuple(d["orientation"])
+        return cls(**d)
+
+
+def list_path(task: str, obstacle: str) -> Path:
+    """Where the listed verdicts of ``task`` with ``obstacle`` (a category) live."""
+    return LISTS / f"{task}_{obstacle}.json"
+
+
+def listed(task: str, obstacle: str) -> dict[int, BlockedScene]:
+    """The listed verdicts by seed (empty for a mesh obstacle, a missing list, or another rule)."""
+    if obstacle.lower().endswith((".obj", ".stl")) or os.environ.get("LAN_O3DP_BLOCKED_LISTS") == "off":
+        return {}
+    path = list_path(task, obstacle)
+    if not path.exists():
+        return {}
+    doc = json.loads(path.read_text())
+    if doc.get("rule") != RULE:
+        return {}
+    return {int(v["seed"]): BlockedScene.from_dict(v) for v in doc["scenes"]}
+
+
+def write_list(task: str, obstacle: str, verdicts: list[BlockedScene]) -> Path:
+    """Add ``verdicts`` to the list of ``task`` with ``obstacle`` (a category), seeds in order."""
+    known = listed(task, obstacle)
+    known.update({v.seed: v for v in verdicts})
+    path = list_path(task, obstacle)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    scenes = [known[s].to_dict() for s in sorted(known)]
+    doc = {"task": task, "obstacle": obstacle, "rule": RULE,
+           "accepted": [s["seed"] for s in scenes if s["accepted"]], "scenes": scenes}
+    path.write_text(json.dumps(doc, indent=1) + "\n")
+    return path
 
 
 def _held_extent(env: Env, along: np.ndarray) -> float:
@@ -187,13 +237,23 @@ def check_scene(task: str, seed: int, obstacle: str, *, env: Env | None = None) 
             env.close()
 
 
-def iter_scenes(task: str, obstacle: str, start: int = 0) -> Iterator[BlockedScene]:
-    """Every seed's verdict from ``start`` on (endless)."""
-    with Env(task, render=False) as env:
+def iter_scenes(task: str, obstacle: str, start: int = 0, *, use_list: bool = True) -> Iterator[BlockedScene]:
+    """Every seed's verdict from ``start`` on (endless): listed ones from the list, the others
+    checked in the physics (``use_list=False``: every one checked)."""
+    known = listed(task, obstacle) if use_list else {}
+    env: Env | None = None
+    try:
         seed = start
         while True:
-            yield check_scene(task, seed, obstacle, env=env)
+            if seed in known:
+                yield known[seed]
+            else:
+                env = env or Env(task, render=False)
+                yield check_scene(task, seed, obstacle, env=env)
             seed += 1
+    finally:
+        if env is not None:
+            env.close()
 
 
 def accepted_scenes(task: str, obstacle: str, start: int, n: int, *,

@@ -69,3 +69,35 @@ def scene_points(depth: np.ndarray, segmentation: np.ndarray, backproject, n: in
     pts = backproject(depth, segmentation >= 0)
     pts = pts[SCENE_BOX.mask(pts)]
     return farthest_point_sample(pts, n)[0]
+
+
+def fill_behind(points: np.ndarray, eye: np.ndarray, *, layers: int = 2, max_depth: float = 0.25) -> np.ndarray:
+    """One object's segmented cloud with the volume behind it: the camera sees the object's
+    front surface only, and the object goes on behind it, away from the camera.
+
+    Each point is repeated ``layers`` times, moved along its camera ray by equal fractions of a
+    depth taken as the cloud's width across the view (an object about as deep as it is wide),
+    at most ``max_depth``. The result over-covers a thin object seen edge-on and under-covers a
+    long one seen end-on; what it removes is the back half no camera point measures, which a
+    clearance measured from the visible points alone misses by up to the object's depth.
+
+    Args:
+        points: ``(M, 3)`` world points of one object.
+        eye: ``(3,)`` the camera's position.
+
+    Returns:
+        ``((1 + layers) * M, 3)`` float32 points, the visible ones first.
+    """
+    pts = np.asarray(points, np.float64)
+    if len(pts) == 0 or layers < 1:
+        return pts.astype(np.float32)
+    rays = pts - np.asarray(eye, np.float64)
+    rays /= np.maximum(np.linalg.norm(rays, axis=1, keepdims=True), 1e-9)
+    view = rays.mean(axis=0)
+    view /= max(float(np.linalg.norm(view)), 1e-9)
+    across = pts - pts.mean(axis=0)
+    across -= (across @ view)[:, None] * view  # spread perpendicular to the view
+    width = 2.0 * float(np.linalg.norm(across, axis=1).max())
+    depth = min(width, max_depth)
+    shells = [pts] + [pts + rays * (depth * (k + 1) / layers) for k in range(layers)]
+    return np.concatenate(shells).astype(np.float32)

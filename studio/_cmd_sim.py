@@ -100,7 +100,7 @@ def _expert(args: argparse.Namespace) -> int:
 
 def _blocked(args: argparse.Namespace) -> int:
     from sim import ObstacleRequest
-    from sim.blocked_path import PLACEMENT_TASKS, iter_scenes
+    from sim.blocked_path import PLACEMENT_TASKS, iter_scenes, write_list
 
     if args.task not in PLACEMENT_TASKS:
         raise CliError(f"the blocked-path rule needs a grasp-to-place transfer; tasks: {', '.join(PLACEMENT_TASKS)}")
@@ -114,7 +114,7 @@ def _blocked(args: argparse.Namespace) -> int:
     rows = []
     for obstacle in obstacles:
         verdicts = []
-        for verdict in iter_scenes(args.task, obstacle, seeds.start):
+        for verdict in iter_scenes(args.task, obstacle, seeds.start, use_list=not (args.write or args.recheck)):
             verdicts.append(verdict)
             if not args.json:
                 print(f"{obstacle} seed {verdict.seed}: " + (f"accepted, detour {verdict.detour}" if verdict.accepted
@@ -122,6 +122,10 @@ def _blocked(args: argparse.Namespace) -> int:
             if verdict.seed + 1 >= seeds.stop:
                 break
         accepted = [v.seed for v in verdicts if v.accepted]
+        if args.write:
+            written = write_list(args.task, obstacle, verdicts)
+            if not args.json:
+                print(f"wrote {len(verdicts)} verdicts to {written}")
         rows.append({"obstacle": obstacle, "seeds": [seeds.start, seeds.stop], "tried": len(verdicts),
                      "accepted": len(accepted), "acceptance_rate": round(len(accepted) / len(verdicts), 4),
                      "accepted_seeds": accepted, "scenes": [v.to_dict() for v in verdicts]})
@@ -225,6 +229,10 @@ def register(commands, bench) -> None:
     blocked.add_argument("--task", required=True)
     blocked.add_argument("--obstacles", default="bottle,box,kettle,phone,laptop", help="categories or .obj/.stl paths, comma-separated")
     blocked.add_argument("--seeds", default="0:20", help="A:B (B exclusive) or one seed")
+    blocked.add_argument("--recheck", action="store_true",
+                         help="check every seed in the physics, also those the listed verdicts cover")
+    blocked.add_argument("--write", action="store_true",
+                         help="check in the physics and add the verdicts to sim/data/blocked/<task>_<obstacle>.json")
     add_json_flag(blocked)
     blocked.set_defaults(handler=_blocked)
 

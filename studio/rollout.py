@@ -42,6 +42,12 @@ from policy.projection import Projection, executed_steps
 HOLD_RADIUS = 0.03
 HOLD_OPENING = 0.07
 HELD_POINTS = 64
+# Once held, an object may settle a few centimetres lower in the hand than where the fingers
+# closed: the projection keeps following it while its cloud comes this near the grasp point.
+HOLD_TRACK_RADIUS = 0.06
+# The held object's first view in the hand is filled behind, along the camera's rays, at most this
+# deep and down to the table top (its underside is never seen); later views add what they see.
+HELD_FILL_DEPTH = 0.1
 
 
 def env_options(config: Any) -> dict[str, Any]:
@@ -70,7 +76,7 @@ def check_env(config: Any, env: Any) -> None:
                          + "studio.rollout.env_options(config) gives the keyword arguments")
 
 
-def held_object(obs: Any, targets: Iterable[str]) -> tuple[str | None, np.ndarray]:
+def held_object(obs: Any, targets: Iterable[str], *, radius: float = HOLD_RADIUS) -> tuple[str | None, np.ndarray]:
     """The object among ``targets`` that the gripper holds in ``obs`` (a ``sim.Observation``) and
     up to HELD_POINTS of its cloud's points spread over it (farthest-point sampled), world frame:
     ``(None, (0, 3))`` when the fingers are open or no target's cloud touches the grasp point.
@@ -81,7 +87,7 @@ def held_object(obs: Any, targets: Iterable[str]) -> tuple[str | None, np.ndarra
     robot = obs.robot
     if robot.gripper_opening > HOLD_OPENING:
         return none
-    best, best_d = None, HOLD_RADIUS
+    best, best_d = None, radius
     for name in targets:
         count = obs.object_counts.get(name, 0)
         if count == 0:
@@ -95,6 +101,22 @@ def held_object(obs: Any, targets: Iterable[str]) -> tuple[str | None, np.ndarra
     if len(pts) > HELD_POINTS:  # (below the env's n they come in pixel order: a prefix is one patch)
         pts = farthest_point_sample(pts, HELD_POINTS)[0]
     return best, pts
+
+
+def _align(seen: np.ndarray, kept: np.ndarray, *, iterations: int = 8) -> np.ndarray:
+    """The translation ``(3,)`` that moves ``kept`` points onto ``seen`` ones (both one object's
+    surface in the hand's frame): nearest pairs, the median offset, a few rounds."""
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(seen)
+    shift = np.zeros(3)
+    for _ in range(iterations):
+        _, idx = tree.query(kept + shift)
+        step = np.median(seen[idx] - (kept + shift), axis=0)
+        shift += step
+        if np.linalg.norm(step) < 1e-4:
+            break
+    return shift.astype(np.float32)
 
 
 def _movable_targets(env: Any) -> list[str]:
@@ -177,11 +199,13 @@ class _Side:
     # kept while the fingers stay closed (the hand hides a lifted brush's handle from the camera).
     held_name: str | None = None
     held_offsets: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.float32))
+    held_surface: np.ndarray | None = None  # the held object's seen surface, hand frame (for alignment)
     detour_side: np.ndarray | None = None  # the project mode's chosen side, kept between inferences
 
     def forget(self) -> None:
         """Drop what is kept between inferences (at a reset)."""
-        self.held_name, self.held_offsets, self.detour_side = None, np.zeros((0, 3), np.float32), None
+        self.held_name, self.held_offsets, self.held_surface = None, np.zeros((0, 3), np.float32), None
+        self.detour_side = None
         self.last_command = None
 
 
@@ -351,30 +375,66 @@ class ClosedLoop:
             name, pts = None, None
             if uses_held(g) and len(side.obs.obstacle_points) > 0:
                 name, pts = self._held(side)
-            members.append(member_inputs(g, side.obs.obstacle_points, robot.ee_position, robot.ee_rot6d, pts))
+            obstacle = self._obstacle_volume(side) if g.projects else side.obs.obstacle_points
+            members.append(member_inputs(g, obstacle, robot.ee_position, robot.ee_rot6d, pts))
             held.append(name)
         params, c_ob, carried, cloud = batch_inputs(members, ee)
         return params, c_ob, carried, held, cloud
 
+    @staticmethod
+    def _obstacle_volume(side: _Side) -> np.ndarray:
+        """The obstacles as the projection measures them: each one's segmented cloud with the
+        volume the camera cannot see behind it (:func:`sim.perception.fill_behind`)."""
+        from sim.perception import fill_behind
+
+        obs, eye = side.obs, side.obs.camera.world_T_camera[:3, 3]
+        clouds = [fill_behind(obs.object_points[n][: max(obs.object_counts.get(n, 0), 1)], eye)
+                  for n in side.env.names_by_role("obstacle") if n in obs.object_points]
+        return np.concatenate(clouds) if clouds else obs.obstacle_points
+
     def _held(self, side: _Side) -> tuple[str | None, np.ndarray]:
-        """The held object's name and world points for ``side``: what perception finds in the hand
-        now, or, once perception loses it (the hand hides a lifted object), the points found at
-        the grasp, carried with the end effector until the fingers open."""
-        robot = side.obs.robot
-        if robot.gripper_opening > HOLD_OPENING:
-            side.held_name, side.held_offsets = None, np.zeros((0, 3), np.float32)
-            return None, side.held_offsets
-        name, pts = held_object(side.obs, _movable_targets(side.env))
-        if name is not None and (name != side.held_name or len(pts) >= len(side.held_offsets)):
-            side.held_name = name
-            side.held_offsets = carried_offsets(pts, robot.ee_position, robot.ee_rot6d)
-            return name, pts
-        if side.held_name is None:
-            return None, pts
+        """The held object's name and world points for ``side``, from what :meth:`_see_held` kept
+        (``(None, (0, 3))`` when nothing is held)."""
         from policy.projection import rotations_from_6d
 
+        self._see_held(side)
+        if side.held_name is None:
+            return None, np.zeros((0, 3), np.float32)
+        robot = side.obs.robot
         rot = rotations_from_6d(np.asarray(robot.ee_rot6d, np.float64))
         return side.held_name, (side.held_offsets @ rot.T + robot.ee_position).astype(np.float32)
+
+    @staticmethod
+    def _see_held(side: _Side) -> None:
+        """Update what ``side`` keeps of the held object from its latest observation (every control
+        step), in the hand's frame, so the object stays known once the hand hides it (a lifted
+        brush's handle). The first view, taken as the fingers close while the object still rests
+        on the table, is filled behind down to the table top (its underside is never seen); each
+        later view is aligned to the kept surface (a translation: the object may settle in the
+        hand after the grasp) and adds what it sees. Open fingers drop it all."""
+        from sim.perception import farthest_point_sample, fill_behind
+
+        robot = side.obs.robot
+        if robot.gripper_opening > HOLD_OPENING:
+            side.held_name, side.held_offsets, side.held_surface = None, np.zeros((0, 3), np.float32), None
+            return
+        name, pts = held_object(side.obs, _movable_targets(side.env), radius=HOLD_TRACK_RADIUS)
+        if name is None:
+            return
+        seen = carried_offsets(pts, robot.ee_position, robot.ee_rot6d)
+        if name != side.held_name or side.held_surface is None:
+            filled = fill_behind(pts, side.obs.camera.world_T_camera[:3, 3], max_depth=HELD_FILL_DEPTH)
+            filled = filled[filled[:, 2] >= 0.0]  # down to the table top at most
+            side.held_name, side.held_surface = name, seen
+            side.held_offsets = carried_offsets(filled, robot.ee_position, robot.ee_rot6d)
+        else:
+            shift = _align(seen, side.held_surface)
+            surface = np.concatenate([side.held_surface + shift, seen])
+            volume = np.concatenate([side.held_offsets + shift, seen])
+            side.held_surface = farthest_point_sample(surface, 2 * HELD_POINTS)[0] if len(surface) > 2 * HELD_POINTS else surface
+            side.held_offsets = volume
+        if len(side.held_offsets) > HELD_POINTS:
+            side.held_offsets = farthest_point_sample(side.held_offsets, HELD_POINTS)[0]
 
     def step(self) -> list[Any]:
         """One control step on every side that is not done (an inference first when needed).
@@ -392,6 +452,8 @@ class ClosedLoop:
                 continue
             side.obs, info = side.env.step(action)
             side.history.append(self._policy_step(side.obs))
+            if uses_held(side.guidance) and len(side.obs.obstacle_points) > 0:
+                self._see_held(side)
             side.trail.append(side.obs.robot.ee_position.copy())
             f = side.figures
             if side.last_command is not None:
