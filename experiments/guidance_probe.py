@@ -30,7 +30,7 @@ def main() -> None:
     from policy import load_model
     from sim import Env, ObstacleRequest
     from studio.evaluation import default_checkpoint
-    from studio.rollout import ClosedLoop, env_options
+    from studio.closed_loop import ClosedLoop, env_options
 
     torch.set_num_threads(1)
     ckpt = args.checkpoint or str(default_checkpoint("pour"))

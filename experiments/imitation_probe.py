@@ -27,7 +27,7 @@ def main() -> None:
 
     from policy import GuidanceParams, load_model
     from sim.rotations import rot6d_to_matrix
-    from studio._cmd_train import read_episodes
+    from studio.cli.train import read_episodes
 
     torch.set_num_threads(1)
     model = load_model(args.checkpoint)

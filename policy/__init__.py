@@ -35,7 +35,7 @@ from .diffusion import (
 )
 from .guidance import closest_obstacle_point, hinge_cost
 from .normalizer import LinearNormalizer
-from .rollout import Policy
+from .wrapper import Policy
 from .train import build_model, train
 
 __all__ = [

@@ -183,11 +183,11 @@ def write_guidance_calibration(path: str | Path, calibration: dict[str, Any]) ->
 
 
 def load_policy(path: str | Path, **policy_kwargs: Any) -> "Policy":
-    """Load the checkpoint at ``path`` into a rollout :class:`~policy.rollout.Policy`.
+    """Load the checkpoint at ``path`` into a rollout :class:`~policy.wrapper.Policy`.
 
     Raises:
         CheckpointError: missing, truncated or mismatched files, with the file named.
     """
-    from .rollout import Policy
+    from .wrapper import Policy
 
     return Policy(load_model(path), **policy_kwargs)

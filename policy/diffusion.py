@@ -186,7 +186,7 @@ class DiffusionPolicyModel(nn.Module):
             if cfg.render_size is None or tuple(flat.shape[1:3]) != tuple(cfg.render_size):
                 sizes = " or ".join(f"{h}x{w}" for h, w in filter(None, (cfg.image_size, cfg.render_size)))
                 raise ValueError(f"this policy takes {sizes} (HxW) images, got {flat.shape[1]}x{flat.shape[2]}; "
-                                 "studio.rollout.env_options(config) builds an env that renders them")
+                                 "studio.closed_loop.env_options(config) builds an env that renders them")
             if flat.dtype != torch.uint8:
                 raise ValueError(f"images at render_size must be the camera's uint8 images, got {flat.dtype}")
             flat = area_resize(flat, cfg.image_size)  # as the training images were

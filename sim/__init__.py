@@ -6,7 +6,7 @@ Imports no other package of this project (the dependency direction in README.md,
 
 from sim.camera import VIEWS, Camera, Intrinsics, make_camera
 from sim.env import Env, ObstacleRequest, Perturbation, WaypointFollower
-from sim.rollout import EpisodeResult, expert_policy, idle_policy, random_policy, run_episode
+from sim.episode import EpisodeResult, expert_policy, idle_policy, random_policy, run_episode
 from sim.tasks import make_task, task_class, task_names
 from sim.types import ACTION_DIM, COLLISION_PARTS, STATE_DIM, Observation, RobotState, StepInfo
 

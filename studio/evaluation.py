@@ -1,6 +1,6 @@
 """Evaluation: success rates and obstacle avoidance of a checkpoint in the workcell.
 
-Both run the one closed loop (:class:`studio.rollout.ClosedLoop`). ``avoidance`` runs every
+Both run the one closed loop (:class:`studio.closed_loop.ClosedLoop`). ``avoidance`` runs every
 mode as one side of the same batched inference, so the modes meet the same scene and
 share the initial noise and every z: what differs is the guidance alone. Each mode uses
 its own rho (the comparison is fair only at each mode's best rho, calibrated on seeds
@@ -59,7 +59,7 @@ def _episode_chunk(spec: EvalSpec, seeds: Sequence[int]) -> list[list[dict[str, 
 
     from policy import load_model
     from sim import Env, ObstacleRequest
-    from studio.rollout import ClosedLoop, env_options
+    from studio.closed_loop import ClosedLoop, env_options
 
     torch.set_num_threads(1)
     model = load_model(spec.checkpoint)

@@ -26,7 +26,7 @@ def serve(controller, *, static: bool = False) -> Iterator[str]:
     from fastapi import FastAPI
     from fastapi.staticfiles import StaticFiles
 
-    from studio.teleop_ws import add_teleop_routes
+    from studio.teleop.ws import add_teleop_routes
 
     app = FastAPI()
     add_teleop_routes(app, controller, lambda token: token == TOKEN)

@@ -133,7 +133,7 @@ def test_calibrate_writes_each_modes_best_rho_and_avoidance_then_uses_it(checkpo
 @pytest.mark.parametrize("obs_type", ["scene", "rgb"])
 def test_closed_loop_feeds_the_baselines_their_own_observation(obs_type):
     """The DP3 (scene cloud) and DP (image) baselines run through the same closed loop."""
-    from studio.rollout import ClosedLoop
+    from studio.closed_loop import ClosedLoop
 
     env = sim.Env("reach_target", n_points=64, n_scene_points=128, scene_cloud=obs_type == "scene")
     obs = env.reset(1000)

@@ -14,7 +14,7 @@ import pytest
 from sim import Env
 from sim.blocked_path import BLOCK_HEIGHT, check_scene
 from sim.experts import STYLES, ExpertStyle
-from sim.rollout import run_episode, styled_expert
+from sim.episode import run_episode, styled_expert
 
 
 def _lateral_deviation(task: str, style: str, seeds: range) -> np.ndarray:

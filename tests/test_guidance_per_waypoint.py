@@ -12,7 +12,7 @@ import sim
 from policy import GuidanceParams, Policy, build_model
 from policy.guidance import (CLOUD_POINTS, hinge_cost, hinge_cost_grad, nearest_obstacle_points,
                              subsample_cloud)
-from studio.rollout import ClosedLoop, env_options
+from studio.closed_loop import ClosedLoop, env_options
 from tests.test_policy_model import make_episodes, obs_batch, small_config
 
 # A path along +x at y = 0 and a long obstacle beside it: points along x from 0.40 to 0.60 at y = 0.05.

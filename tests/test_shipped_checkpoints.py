@@ -85,8 +85,8 @@ def test_clean_guidance_clears_the_obstacle_more_often(task):
 
 @pytest.mark.parametrize("task", SHIPPED)
 def test_the_studio_runs_the_shipped_checkpoint_by_default(task):
-    from studio.app import default_env_factory
-    from studio.state import StudioState
+    from studio.web.app import default_env_factory
+    from studio.web.state import StudioState
 
     state = StudioState(task, env_factory=default_env_factory(n_points=256, image_size=(64, 64)))
     try:

@@ -11,7 +11,7 @@ import sim
 from sim.camera import make_camera
 from sim.perception import farthest_point_sample
 from sim.robot import Panda
-from sim.rollout import idle_policy, random_policy, run_episode
+from sim.episode import idle_policy, random_policy, run_episode
 from sim.tasks._util import down_quat
 
 
@@ -329,7 +329,7 @@ def test_collisions_say_which_part_touched_the_obstacle(task, obstacle, part):
     """The scripted expert meets an obstacle placed on its path (seed 0): pour's expert carries
     the bowl by its rim, so the bowl, not the hand, hits the kettle (why an end-effector cost
     needs a Q* of the bowl's reach); tape_to_drawer's fingers brush the bottle on the way."""
-    from sim.rollout import expert_policy
+    from sim.episode import expert_policy
 
     env = sim.Env(task, render=False)
     obs = env.reset(0, obstacles=[obstacle])

@@ -11,8 +11,8 @@ import pytest
 from fastapi.testclient import TestClient
 
 from policy import PolicyConfig
-from studio.api import RedactTokens, make_check_token
-from studio.app import Studio, default_env_factory, free_port
+from studio.web.api import RedactTokens, make_check_token
+from studio.web.app import Studio, default_env_factory, free_port
 
 TOKEN = "test-token-123"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
@@ -245,7 +245,7 @@ def test_raw_websocket_gui_updates_without_the_token_change_nothing(studio) -> N
 def test_teleop_is_included_refuses_without_token_and_collect_mode_shows_its_arm() -> None:
     import importlib.util
 
-    if importlib.util.find_spec("studio.teleop_ws") is None:
+    if importlib.util.find_spec("studio.teleop.ws") is None:
         pytest.skip("the teleop modules are not there yet")
     from starlette.websockets import WebSocketDisconnect
 
@@ -350,7 +350,7 @@ def test_state_changing_calls_check_the_token_first_and_only_in_the_header(http)
 
 
 def test_wrong_tokens_are_rate_limited_per_client(studio) -> None:
-    from studio.api import create_api
+    from studio.web.api import create_api
 
     with TestClient(create_api(studio)) as client:  # a fresh limiter
         codes = [client.post("/api/rollouts", json={"action": "pause"},
@@ -376,11 +376,11 @@ def test_a_weak_token_is_refused_off_localhost(monkeypatch) -> None:
 
 
 def test_viser_refuses_a_viewers_oversized_frame(studio) -> None:
-    """viser accepts 50 MB frames; the studio bounds them (studio.app.MAX_CLIENT_FRAME)."""
+    """viser accepts 50 MB frames; the studio bounds them (studio.web.app.MAX_CLIENT_FRAME)."""
     from websockets.exceptions import ConnectionClosed
     from websockets.sync.client import connect
 
-    from studio.app import MAX_CLIENT_FRAME
+    from studio.web.app import MAX_CLIENT_FRAME
 
     with connect(f"ws://127.0.0.1:{studio.viser_port}", subprotocols=["viser-v1.1.1"], max_size=None) as ws:
         ws.send(b"x" * (MAX_CLIENT_FRAME + 1))

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from policy import PolicyConfig
-from studio._cmd_studio import CHROMIUM, CHROMIUM_ARGS, COUNTER_JS
-from studio.app import Studio, default_env_factory, free_port
+from studio.cli.studio import CHROMIUM, CHROMIUM_ARGS, COUNTER_JS
+from studio.web.app import Studio, default_env_factory, free_port
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 TOKEN = "browser-token"

@@ -1,4 +1,4 @@
-"""The studio's closed loop (studio.rollout.ClosedLoop): two sides in lockstep, one batched policy call."""
+"""The studio's closed loop (studio.closed_loop.ClosedLoop): two sides in lockstep, one batched policy call."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import pytest
 
 import sim
 from policy import GuidanceParams, PolicyConfig
-from studio.rollout import ClosedLoop
-from studio.state import untrained_model
+from studio.closed_loop import ClosedLoop
+from studio.web.state import untrained_model
 
 TINY = PolicyConfig(task="pour", unet_preset="micro", n_points=64, encoder_dim=16)
 
@@ -78,7 +78,7 @@ def test_the_loop_refuses_an_env_that_does_not_observe_what_the_model_needs() ->
     """A policy trained on 128-point clouds, or on the DP3 scene cloud, says how to build its env."""
     from dataclasses import replace
 
-    from studio.rollout import env_options
+    from studio.closed_loop import env_options
 
     env = sim.Env("pour", render=False)  # 256-point object clouds, no scene cloud
     for config, why in ((replace(TINY, n_points=128), "n_points=128"),
@@ -97,7 +97,7 @@ def test_an_rgb_policy_trained_on_shrunk_images_asks_for_an_env_at_its_render_si
     in sim.Env's (width, height) order, and refuses one with the axes swapped."""
     from dataclasses import replace
 
-    from studio.rollout import env_options
+    from studio.closed_loop import env_options
 
     config = replace(TINY, obs_type="rgb", encoder="resnet18", image_size=(24, 32), crop_size=(20, 28),
                      render_size=(48, 64))

@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from studio._cmd_studio import CHROMIUM as CHROMIUM_PATH, CHROMIUM_ARGS
+from studio.cli.studio import CHROMIUM as CHROMIUM_PATH, CHROMIUM_ARGS
 from _teleop_server import TOKEN, serve, wait_for
-from studio.teleop import TeleopController
+from studio.teleop.controller import TeleopController
 
 CHROMIUM = Path(CHROMIUM_PATH)
 pytestmark = [

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from studio.teleop import TeleopController, TeleopError, TeleopLimits
-from studio.teleop_devices import DeviceUnavailable, SpaceMouse, start_spacemouse
+from studio.teleop.controller import TeleopController, TeleopError, TeleopLimits
+from studio.teleop.devices import DeviceUnavailable, SpaceMouse, start_spacemouse
 
 
 class Clock:

@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 
 from _teleop_server import _free_port, wait_for
-from studio._cmd_studio import CHROMIUM as CHROMIUM_PATH, CHROMIUM_ARGS
-from studio.teleop import TeleopController
-from studio.teleop_panel import add_ee_gizmo, add_teleop_panel, status_markdown
+from studio.cli.studio import CHROMIUM as CHROMIUM_PATH, CHROMIUM_ARGS
+from studio.teleop.controller import TeleopController
+from studio.teleop.panel import add_ee_gizmo, add_teleop_panel, status_markdown
 
 CHROMIUM = Path(CHROMIUM_PATH)
 pytestmark = [

@@ -17,7 +17,7 @@ from websockets.sync.client import connect
 
 from _teleop_server import TOKEN, serve
 from demos.store import DemoStore, StoreError
-from studio.teleop import TeleopController
+from studio.teleop.controller import TeleopController
 
 
 @pytest.fixture(scope="module")

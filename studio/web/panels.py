@@ -27,8 +27,8 @@ import numpy as np
 
 from policy import GUIDANCE_MODES, GuidanceParams
 from policy.config import C_OB_KINDS, COST_KINDS
-from studio.rollout import collisions_text
-from studio.state import SIDE_LABELS, SPEEDS
+from studio.closed_loop import collisions_text
+from studio.web.state import SIDE_LABELS, SPEEDS
 
 RECORDINGS = Path("runs/recordings")
 TRAIN_RUNS = Path("runs/studio_train")
@@ -127,7 +127,7 @@ class _ClientPanel:
         teleop = studio.teleop
         if teleop is not None:
             try:
-                from studio.teleop_panel import add_teleop_panel
+                from studio.teleop.panel import add_teleop_panel
 
                 add_teleop_panel(gui, teleop, allowed=lambda client: client is not None
                                  and client.client_id == self.client.client_id and self.authorised)
@@ -429,7 +429,7 @@ class Panels:
         self._gizmos.clear()
         if not on:
             return
-        from studio.scene import SIDE_OFFSET_Y
+        from studio.web.scene import SIDE_OFFSET_Y
 
         state = self.studio.state
         frame = state.frame

@@ -232,7 +232,7 @@ def _probe(args: argparse.Namespace) -> int:
     from policy import load_model
     from policy.probe import probe
     from sim import Env
-    from studio.rollout import ClosedLoop, env_options
+    from studio.closed_loop import ClosedLoop, env_options
 
     ckpt = _check(args)
     if args.noise_seeds < 2:
@@ -271,7 +271,7 @@ def _probe(args: argparse.Namespace) -> int:
 
 def _common(p: argparse.ArgumentParser, seed: int = 0) -> None:
     from sim.camera import VIEWS
-    from studio._cmd_sim import positive_int, seed_arg
+    from studio.cli.sim import positive_int, seed_arg
 
     p.add_argument("--task", required=True)
     p.add_argument("--checkpoint", default=None, help="checkpoint folder (default: the task's shipped one)")

@@ -208,7 +208,7 @@ def _finite(x: Any) -> Any:
 
 
 def create_api(studio: Any) -> FastAPI:
-    """The FastAPI app over a running :class:`studio.app.Studio` (state, runner, token)."""
+    """The FastAPI app over a running :class:`studio.web.app.Studio` (state, runner, token)."""
     app = FastAPI(title="Lan-o3dp Studio", version="0.1.0",
                   description="Language-guided object-centric diffusion policy: live guided vs unguided rollouts.")
     state = studio.state

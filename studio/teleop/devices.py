@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol
 
 if TYPE_CHECKING:
-    from studio.teleop import TeleopController
+    from studio.teleop.controller import TeleopController
 
 
 @dataclass(frozen=True)

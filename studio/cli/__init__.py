@@ -20,13 +20,13 @@ from typing import Any, Callable, Sequence
 
 # Command modules, in the order `--help` lists them.
 COMMAND_MODULES: tuple[str, ...] = (
-    "studio._cmd_studio",
-    "studio._cmd_sim",
-    "studio._cmd_demos",
-    "studio._cmd_train",
-    "studio._cmd_parse",
-    "studio._cmd_eval",
-    "studio._cmd_bench_policy",
+    "studio.cli.studio",
+    "studio.cli.sim",
+    "studio.cli.demos",
+    "studio.cli.train",
+    "studio.cli.parse",
+    "studio.cli.eval",
+    "studio.cli.bench_policy",
 )
 
 

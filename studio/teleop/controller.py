@@ -2,7 +2,7 @@
 absolute end-effector targets at the control rate, and records episodes into the store.
 
 Inputs (any thread): twists from the WebSocket device page, the viser jog buttons or a
-server-side SpaceMouse (:mod:`studio.teleop_devices`), and pose goals from the viser gizmo.
+server-side SpaceMouse (:mod:`studio.teleop.devices`), and pose goals from the viser gizmo.
 The control loop (:meth:`TeleopController.start`, ``env.control_hz`` = 10 Hz) integrates
 them with speed limits (0.25 m/s, 0.6 rad/s, diffusion_policy's values), a deadzone, a
 leash that keeps the target near the measured grasp point, and a watchdog that stops the
@@ -40,7 +40,7 @@ from demos.recording import EpisodeRecorder, episode_record
 from demos.store import SIM_STATE, DemoStore, StoreError
 from sim.robot import WORKSPACE_HIGH, WORKSPACE_LOW
 from sim.rotations import quat_to_rot6d
-from studio.teleop_messages import (
+from studio.teleop.messages import (
     ErrorMessage,
     GripperMessage,
     MessageError,

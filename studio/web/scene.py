@@ -12,7 +12,7 @@ Per side (offset along y, the guided side on the left of the default view):
 - a label with the side's settings and live figures.
 
 Updates run in one thread at ``hz`` (20..60: viser sends in 60 Hz windows; an unthrottled
-loop starves it), reading :attr:`studio.state.StudioState.frame` snapshots only, never
+loop starves it), reading :attr:`studio.web.state.StudioState.frame` snapshots only, never
 pybullet, so a long inference never stalls the view.
 """
 
@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from studio.state import SIDE_LABELS, Frame, StudioState
+from studio.web.state import SIDE_LABELS, Frame, StudioState
 
 SIDE_OFFSET_Y = (-0.85, 0.85)  # guided left, unguided right (default view looks along -x)
 SIDE_COLOURS = ((30, 120, 255), (255, 140, 0))  # plan colour of each side
@@ -291,7 +291,7 @@ class Scene:
         """Teleop's loop thread, after each tick: snapshot its simulation (only while collecting)."""
         if self.mode != "Collect":
             return
-        from studio.state import SideFrame
+        from studio.web.state import SideFrame
 
         env = self.teleop.env
         robot = env.robot
@@ -435,7 +435,7 @@ class Scene:
 
     def stop_recording(self, folder: Path) -> list[Path]:
         """Write the recording as ``.viser`` and as a standalone HTML page; returns both paths."""
-        from studio.panels import embed_html
+        from studio.web.panels import embed_html
 
         recorder, self.recorder = self.recorder, None
         if recorder is None:

@@ -28,10 +28,10 @@ def _studio(args: argparse.Namespace) -> int:
             raise CliError(f"--{name.replace('_', '-')} must be a TCP port 1..65535, got {value}")
     if args.port == args.api_port:
         raise CliError(f"--port and --api-port must differ, both are {args.port}")
-    from studio.app import Studio
+    from studio.web.app import Studio
 
-    from studio.api import make_token, weak_token_reason
-    from studio.app import LOCALHOSTS
+    from studio.web.api import make_token, weak_token_reason
+    from studio.web.app import LOCALHOSTS
 
     token = make_token()
     weak = weak_token_reason(token, args.host, LOCALHOSTS)
@@ -118,7 +118,7 @@ def _bench(args: argparse.Namespace) -> int:
     import os
     import platform
 
-    from studio.app import Studio, free_port
+    from studio.web.app import Studio, free_port
 
     if not os.path.exists(CHROMIUM):
         raise CliError(f"the benchmark needs Debian's Chromium at {CHROMIUM} (apt-get install chromium)")

@@ -1,7 +1,7 @@
 """The teleoperation WebSocket, `/ws/teleop?token=...`, mounted on the studio's FastAPI app.
 
 The device page (``web_assets/device.html``) streams twists and buttons in the schema of
-:mod:`studio.teleop_messages`; the server answers record and reset messages, sends an error
+:mod:`studio.teleop.messages`; the server answers record and reset messages, sends an error
 message for anything malformed (and changes nothing), and pushes a state message at
 ``state_hz`` (20 Hz by default, at least the 10 Hz the schema promises). A handshake
 without a valid token is refused with HTTP 403 before the socket opens. When a socket
@@ -19,10 +19,10 @@ from fastapi import FastAPI, WebSocket, WebSocketDisconnect
 from fastapi.responses import JSONResponse
 from starlette.concurrency import run_in_threadpool
 
-from studio.teleop_messages import ErrorMessage, GripperMessage, MessageError, TwistMessage, parse_client_message
+from studio.teleop.messages import ErrorMessage, GripperMessage, MessageError, TwistMessage, parse_client_message
 
 if TYPE_CHECKING:
-    from studio.teleop import TeleopController
+    from studio.teleop.controller import TeleopController
 
 TELEOP_PATH = "/ws/teleop"
 MAX_MESSAGE_BYTES = 16_384  # a twist is under 100 bytes; anything this large is not ours

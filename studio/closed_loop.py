@@ -6,7 +6,7 @@ seed, and every inference is **one** batched :meth:`policy.DiffusionPolicyModel.
 call with one seed, so all members share the initial noise ``A_T`` and every ``z``: what
 differs between the sides is the guidance alone (at ``rho = 0`` the sides are identical).
 
-Timeline per side (To = 2, Ta = 16, Tx = 8; as in :mod:`policy.rollout`)::
+Timeline per side (To = 2, Ta = 16, Tx = 8; as in :mod:`policy.wrapper`)::
 
     observations   |o0|o1|
     predicted      |a0|a1|a2|a3|a4|a5|a6|a7|a8|a9|...|a15|
@@ -73,7 +73,7 @@ def check_env(config: Any, env: Any) -> None:
                          + ", ".join(f"{k}={v!r}" for k, v in differ.items())
                          + " (got " + ", ".join(f"{k}={have[k]!r}" for k in differ) + "); "
                          + ("sim.Env's image_size is (width, height); " if "image_size" in differ else "")
-                         + "studio.rollout.env_options(config) gives the keyword arguments")
+                         + "studio.closed_loop.env_options(config) gives the keyword arguments")
 
 
 def held_object(obs: Any, targets: Iterable[str], *, radius: float = HOLD_RADIUS) -> tuple[str | None, np.ndarray]:

@@ -17,10 +17,10 @@ from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
-from studio.teleop import TeleopError
+from studio.teleop.controller import TeleopError
 
 if TYPE_CHECKING:
-    from studio.teleop import TeleopController
+    from studio.teleop.controller import TeleopController
 
 Allowed = Callable[[Any], bool]  # viser ClientHandle (or None) -> may it drive?
 

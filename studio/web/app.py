@@ -1,10 +1,10 @@
 """The studio process: simulators, a viser server (its own thread), and the FastAPI app (uvicorn).
 
-:class:`Studio` composes the parts: :class:`studio.state.StudioState` (two simulations and
-the policy), :class:`studio.state.Runner` (the thread stepping them), :class:`studio.scene.Scene`
-(what the 3-D view shows), :class:`studio.panels.Panels` (per-client GUI; controls only
-for clients that entered the token) and :func:`studio.api.create_api`. When the teleop
-modules exist (``studio.teleop``, ``studio.teleop_ws``, ``studio.teleop_panel``) they are
+:class:`Studio` composes the parts: :class:`studio.web.state.StudioState` (two simulations and
+the policy), :class:`studio.web.state.Runner` (the thread stepping them), :class:`studio.web.scene.Scene`
+(what the 3-D view shows), :class:`studio.web.panels.Panels` (per-client GUI; controls only
+for clients that entered the token) and :func:`studio.web.api.create_api`. When the teleop
+modules exist (``studio.teleop.controller``, ``studio.teleop.ws``, ``studio.teleop.panel``) they are
 included: one :class:`TeleopController` for the current task, its WebSocket route, its
 panel for token holders, and its simulation shown when the mode is "Collect".
 """
@@ -19,7 +19,7 @@ import threading
 from pathlib import Path
 from typing import Any, Callable
 
-from studio.api import create_api, install_log_redaction, make_check_token, make_token, weak_token_reason
+from studio.web.api import create_api, install_log_redaction, make_check_token, make_token, weak_token_reason
 
 DEMOS_ROOT = Path("runs/demos")
 LOCALHOSTS = ("127.0.0.1", "localhost", "::1")
@@ -112,9 +112,9 @@ class Studio:
     ) -> None:
         import viser
 
-        from studio.panels import Panels
-        from studio.scene import Scene
-        from studio.state import Runner, StudioState
+        from studio.web.panels import Panels
+        from studio.web.scene import Scene
+        from studio.web.state import Runner, StudioState
 
         self.host, self.api_port, self.quiet = host, api_port, quiet
         _leave_a_core_for_the_view()
@@ -135,7 +135,7 @@ class Studio:
         self.panels = Panels(self.server, self)
         self.api = create_api(self)
         if self.teleop is not None:
-            from studio.teleop_ws import add_teleop_routes
+            from studio.teleop.ws import add_teleop_routes
 
             add_teleop_routes(self.api, self.teleop, self.check_token)
         self._http: Any = None
@@ -157,10 +157,10 @@ class Studio:
             print(f"instruction parser warm-up failed: {type(exc).__name__}: {exc}", file=sys.stderr)
 
     def _make_teleop(self, task: str) -> Any:
-        if not (_has("studio.teleop") and _has("studio.teleop_ws")):
+        if not (_has("studio.teleop.controller") and _has("studio.teleop.ws")):
             return None
         try:
-            from studio.teleop import TeleopController
+            from studio.teleop.controller import TeleopController
 
             return TeleopController(task).start()
         except Exception as exc:  # teleop is optional: the studio runs without it

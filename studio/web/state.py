@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from policy import DiffusionPolicyModel, GuidanceParams, LinearNormalizer, PolicyConfig, load_model
-from studio.rollout import ClosedLoop
+from studio.closed_loop import ClosedLoop
 
 SIDE_LABELS = ("guided", "unguided")
 SPEEDS = {"real time": 1.0, "slow motion (1/4)": 0.25, "as fast as possible": 0.0}
@@ -98,7 +98,7 @@ class Frame:
     wall: float
     version: int
     sides: list[SideFrame]
-    inference: Any  # studio.rollout.Inference | None
+    inference: Any  # studio.closed_loop.Inference | None
     inference_seq: int
     camera: Any  # sim.Camera of the observations
 

@@ -81,7 +81,7 @@ def _scene(args: argparse.Namespace) -> int:
 def _expert(args: argparse.Namespace) -> int:
     from sim.env import Env
     from sim.experts import STYLES
-    from sim.rollout import run_episode, styled_expert
+    from sim.episode import run_episode, styled_expert
 
     if args.style not in STYLES:
         raise CliError(f"unknown --style {args.style!r}; styles: {', '.join(STYLES)}")
@@ -140,7 +140,7 @@ def _bench(args: argparse.Namespace) -> int:
     import numpy as np
 
     from sim.env import Env
-    from sim.rollout import random_policy, run_episode
+    from sim.episode import random_policy, run_episode
     from sim.tasks import task_names
 
     tasks = args.tasks.split(",") if args.tasks else task_names()
