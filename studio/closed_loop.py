@@ -3,8 +3,12 @@
 The studio, evaluation and teleop all run policies through :class:`ClosedLoop`. It drives
 ``B`` simulations (the studio's two sides: guided and unguided) in lockstep from the same
 seed, and every inference is **one** batched :meth:`policy.DiffusionPolicyModel.sample`
-call with one seed, so all members share the initial noise ``A_T`` and every ``z``: what
-differs between the sides is the guidance alone (at ``rho = 0`` the sides are identical).
+call. Each side keeps its own action queue and its own noise stream, all seeded alike: a
+side takes a new plan when its queue runs out, with the k-th seed of its stream for its k-th
+plan. Sides that plan at the same moments (the paper's modes always do) share the initial
+noise ``A_T`` and every ``z``, so what differs between them is the guidance alone (at ``rho =
+0`` they are identical); a side whose projected plan runs fewer steps (mode ``project``)
+plans again sooner without changing what the others do.
 
 Timeline per side (To = 2, Ta = 16, Tx = 8; as in :mod:`policy.wrapper`)::
 
@@ -169,9 +173,11 @@ class Inference:
         control_step: the control step at which it ran.
         wall_s: seconds the sample call took.
         start: index of the first executed action in the horizon (``To - 1``).
-        n_executed: executed action steps (``Tx``, fewer while a projected plan verifies only
-            its first waypoints).
+        n_executed: executed action steps of the sides that took this plan (``Tx``, fewer while
+            a projected plan verifies only its first waypoints).
         projection: per side, what the ``project`` mode's correction did (None: not projected).
+        taken: per side, whether it took this plan (a side with actions left keeps its own).
+        executed: per side, the actions it queued from this plan (its queue's length otherwise).
     """
 
     result: SampleResult
@@ -184,6 +190,8 @@ class Inference:
     n_executed: int
     held: list[str | None] = field(default_factory=list)
     projection: list[Projection | None] = field(default_factory=list)
+    taken: list[bool] = field(default_factory=list)
+    executed: list[int] = field(default_factory=list)
 
 
 @dataclass
@@ -201,6 +209,8 @@ class _Side:
     held_offsets: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.float32))
     held_surface: np.ndarray | None = None  # the held object's seen surface, hand frame (for alignment)
     detour_side: np.ndarray | None = None  # the project mode's chosen side, kept between inferences
+    queue: deque = field(default_factory=deque)  # (Da,) actions of the plan it runs
+    rng: Any = None  # np.random.Generator: this side's noise seeds, one per plan
 
     def forget(self) -> None:
         """Drop what is kept between inferences (at a reset)."""
@@ -242,9 +252,9 @@ class ClosedLoop:
         self._visual_key = OBS_KEY[self.config.obs_type]
         self.record_history = record_history
         self.sides = [_Side(env, g, deque(maxlen=self.config.n_obs_steps)) for env, g in zip(envs, guidance)]
-        self._queue: deque[np.ndarray] = deque()  # (B, Da) actions, one row per side
         self._seed = seed
-        self._rng = np.random.default_rng(seed)
+        for side in self.sides:
+            side.rng = np.random.default_rng(seed)
         self.last_inference: Inference | None = None
         self.n_inferences = 0
         self.control_step = 0
@@ -278,8 +288,8 @@ class ClosedLoop:
             side.figures = SideFigures()
             side.trail = [side.obs.robot.ee_position.copy()]
             side.forget()
-        self._queue.clear()
-        self._rng = np.random.default_rng(self._seed if noise_seed is None else noise_seed)
+            side.queue.clear()
+            side.rng = np.random.default_rng(self._seed if noise_seed is None else noise_seed)
         self.last_inference = None
         self.control_step = 0
         self.sim_time = 0.0
@@ -311,11 +321,12 @@ class ClosedLoop:
 
     @property
     def needs_inference(self) -> bool:
-        """The next :meth:`step` starts with an inference."""
-        return not self._queue
+        """The next :meth:`step` starts with an inference (a side still running has no actions left)."""
+        return any(not s.queue and not s.figures.done for s in self.sides)
 
     def infer(self) -> Inference:
-        """Run one batched inference for all sides and queue its executed actions."""
+        """Run one batched inference for all sides; the sides whose queue is empty (all of them when
+        none is) take their plan and queue its executed actions."""
         cfg = self.config
         to = cfg.n_obs_steps
         key = self._visual_key
@@ -328,11 +339,16 @@ class ClosedLoop:
         obs = {k: np.stack(v) for k, v in batch.items()}  # (B, To, ...)
         ee = np.stack([s.obs.robot.ee_position for s in self.sides]).astype(np.float32)  # (B, 3)
         params, c_ob, carried, held, cloud = self._member_guidance(ee)
-        seed = int(self._rng.integers(0, 2**62))  # one seed: every member shares A_T and each z
+        taken = [not s.queue and not s.figures.done for s in self.sides]
+        if not any(taken):
+            taken = [True] * len(self.sides)
+        drawn = [int(s.rng.integers(0, 2**62)) if t else None for s, t in zip(self.sides, taken)]
+        first = next(d for d in drawn if d is not None)
+        seeds = [first if d is None else d for d in drawn]  # sides planning together share A_T and each z
         t0 = time.perf_counter()
         with torch.no_grad():
             cond = self.model.encode_obs(obs)
-        result = self.model.sample(obs, guidance=params, c_ob=c_ob, seed=seed,
+        result = self.model.sample(obs, guidance=params, c_ob=c_ob, seed=seeds,
                                    return_history=self.record_history, cond=cond, carried=carried,
                                    obstacle_cloud=cloud, arm=self._arm_spheres,
                                    sides=[s.detour_side for s in self.sides],
@@ -341,15 +357,20 @@ class ClosedLoop:
         wall = time.perf_counter() - t0
         start = to - 1
         projections = result.projection or [None] * len(self.sides)
-        for side, proj in zip(self.sides, projections):
+        counts = []
+        for i, (side, proj) in enumerate(zip(self.sides, projections)):
+            if not taken[i]:
+                counts.append(len(side.queue))
+                continue
             if proj is not None:
                 side.detour_side = proj.side
-        n = executed_steps(cfg.n_action_steps, params, projections)  # the sides run in lockstep
-        for row in range(n):
-            self._queue.append(result.actions[:, start + row].astype(np.float32))  # (B, Da)
+            n = executed_steps(cfg.n_action_steps, [params[i]], [proj])
+            side.queue.extend(result.actions[i, start:start + n].astype(np.float32))  # (Da,) each
+            counts.append(n)
         self.n_inferences += 1
-        self.last_inference = Inference(result, params, c_ob, ee, self.control_step, wall, start, n, held,
-                                        list(projections))
+        self.last_inference = Inference(result, params, c_ob, ee, self.control_step, wall, start,
+                                        min(c for c, t in zip(counts, taken) if t), held, list(projections),
+                                        taken, counts)
         return self.last_inference
 
     def _arm_spheres(self, member: int, plan: np.ndarray) -> np.ndarray:
@@ -444,12 +465,12 @@ class ClosedLoop:
         """
         if self.needs_inference:
             self.infer()
-        actions = self._queue.popleft()  # (B, Da)
         infos: list[Any] = []
-        for side, action in zip(self.sides, actions):
+        for side in self.sides:
             if side.figures.done:
                 infos.append(None)
                 continue
+            action = side.queue.popleft()  # (Da,)
             side.obs, info = side.env.step(action)
             side.history.append(self._policy_step(side.obs))
             if uses_held(side.guidance) and len(side.obs.obstacle_points) > 0:

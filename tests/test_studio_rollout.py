@@ -113,3 +113,48 @@ def test_an_rgb_policy_trained_on_shrunk_images_asks_for_an_env_at_its_render_si
         ClosedLoop(model, [swapped], guidance=[GuidanceParams()])
     fitting.close()
     swapped.close()
+
+
+def test_a_side_runs_the_same_whatever_side_shares_its_batch() -> None:
+    # A project side whose correction is always active runs 2 steps a plan and plans again; the
+    # unguided side beside it must still run exactly as it does beside another unguided side.
+    none = GuidanceParams(mode="none", steps=4)
+    eager = GuidanceParams(mode="project", steps=4, margin=0.3, arm=False, execute=2)
+    alone, beside = _loop([none, none]), _loop([none, eager])
+    for _ in range(12):
+        alone.step()
+        beside.step()
+    assert beside.n_inferences > alone.n_inferences  # the project side planned more often
+    np.testing.assert_array_equal(np.asarray(alone.sides[0].trail), np.asarray(beside.sides[0].trail))
+    assert alone.sides[0].figures.to_dict() == beside.sides[0].figures.to_dict()
+
+
+def test_the_held_object_is_carried_in_the_hand_once_perception_loses_it() -> None:
+    from scipy.spatial import cKDTree
+
+    from sim import objects as lib
+    from sim.rotations import quat_to_matrix
+
+    env = sim.Env("pour", n_points=64)
+    env.reset(3)
+    model = untrained_model(TINY, env.robot.state().vector)
+    loop = ClosedLoop(model, [env], guidance=[GuidanceParams(mode="project")])
+    loop.reset(3, obstacles=["bottle"])
+    side = loop.sides[0]
+    expert = env.make_expert()
+    lifted = 0
+    while (action := expert.act(side.obs)) is not None and lifted < 6:
+        side.obs, _ = env.step(action)
+        loop._see_held(side)
+        if env.robot.grasped_body is not None and side.obs.robot.ee_position[2] > 0.12:
+            lifted += 1
+    assert side.held_name == "bowl", "perception found the bowl in the hand"
+    side.obs.object_counts["bowl"] = 0  # the camera loses it (the hand hides it)
+    side.obs.object_points["bowl"][:] = 0.0
+    name, pts = loop._held(side)
+    assert name == "bowl" and len(pts) > 16
+    pos, quat = env.object_pose("bowl")
+    surface = np.asarray(lib.object_mesh(env.objects["bowl"].spec).sample(2000)) @ quat_to_matrix(quat).T + pos
+    # the kept points lie on the bowl where it is now, and spread over it
+    assert np.median(cKDTree(surface).query(pts)[0]) < 0.015
+    assert np.quantile(cKDTree(pts).query(surface)[0], 0.9) < 0.04

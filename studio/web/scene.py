@@ -409,8 +409,11 @@ class Scene:
         self._anim_frame = index
         traj = hist.a0 if self.show_clean else hist.a_k
         for i, nodes in enumerate(self.sides):
+            if inf.taken and not inf.taken[i]:  # this side runs its earlier plan: keep drawing that one
+                continue
             positions = inf.result.actions[i, :, :3] if index >= k else traj[index, i, :, :3]
-            nodes.update_plan(np.asarray(positions), inf.start, inf.n_executed, sharpness=index / k)
+            n = inf.executed[i] if inf.executed else inf.n_executed
+            nodes.update_plan(np.asarray(positions), inf.start, n, sharpness=index / k)
 
     def force_redraw(self) -> None:
         """Redraw everything at the next update (after a display toggle)."""
