@@ -12,7 +12,6 @@ import json
 from pathlib import Path
 from typing import Any
 
-import torch
 
 from .config import PolicyConfig
 from .diffusion import ACTION, OBS_KEY, STATE, DiffusionPolicyModel

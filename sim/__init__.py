@@ -5,7 +5,8 @@ Imports no other package of this project (the dependency direction in README.md,
 """
 
 from sim.camera import VIEWS, Camera, Intrinsics, make_camera
-from sim.env import Env, ObstacleRequest, Perturbation, WaypointFollower
+from sim.env import Env, ObstacleRequest, Perturbation
+from sim.follower import WaypointFollower
 from sim.episode import EpisodeResult, expert_policy, idle_policy, random_policy, run_episode
 from sim.tasks import make_task, task_class, task_names
 from sim.types import ACTION_DIM, COLLISION_PARTS, STATE_DIM, Observation, RobotState, StepInfo

@@ -14,7 +14,7 @@ D415's depth: error growing with the square of depth, edge dropout and random ho
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import pybullet as p

@@ -18,9 +18,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable, Iterator
+from typing import Any, Iterable
 
 import numpy as np
 import pybullet as p
@@ -32,7 +32,8 @@ from sim.experts import detour as detour_waypoints
 from sim.perception import farthest_point_sample, scene_points, segment_points
 from sim.robot import HAND_LINK, WORKSPACE_HIGH, WORKSPACE_LOW, Panda
 from sim.rotations import quat_to_matrix, rot6d_to_quat
-from sim.tasks.base import Task, Waypoint
+from sim.follower import WaypointFollower
+from sim.tasks.base import Task
 from sim.types import ACTION_DIM, COLLISION_PARTS, Observation, StepInfo
 from sim.vocabulary import CATEGORIES, COLORS
 
@@ -678,7 +679,7 @@ class Env:
     # Expert -------------------------------------------------------------------------------------
 
     def make_expert(self, *, style: "str | ExpertStyle | None" = None,
-                    detour: tuple[str, str] | tuple[str, str, float] | None = None) -> "WaypointFollower":
+                    detour: tuple[str, str] | tuple[str, str, float] | None = None) -> WaypointFollower:
         """The task's scripted expert as 10 Hz actions, read from the scene as it is now.
 
         ``style`` (``sim.experts.STYLES``) varies its waypoints, seeded by the scene's seed;
@@ -707,56 +708,3 @@ class Env:
             self.close()
         except Exception:
             pass
-
-
-class WaypointFollower:
-    """Turns a task's waypoint generator into 10 Hz absolute actions.
-
-    The commanded pose moves from the previous command toward the next waypoint at the
-    waypoint's linear and angular speed limits (open loop, so the actions are smooth), then
-    holds for ``hold`` steps. ``act`` returns None when the generator is exhausted.
-    """
-
-    def __init__(self, env: Env, waypoints: Iterator[Waypoint]) -> None:
-        self.env = env
-        self.waypoints = waypoints
-        pos, quat = env.robot.tcp_pose()
-        self.pos, self.quat = pos.copy(), quat.copy()
-        self.gripper = 1.0 if env.robot.gripper_closed else 0.0
-        self.current: Waypoint | None = None
-        self.hold_left = 0
-
-    def act(self, obs: Observation | None = None) -> np.ndarray | None:
-        from scipy.spatial.transform import Rotation, Slerp
-
-        from sim.rotations import quat_to_rot6d
-
-        dt = self.env.dt
-        while True:
-            if self.current is None:
-                self.current = next(self.waypoints, None)
-                if self.current is None:
-                    return None
-                self.hold_left = self.current.hold
-            wp = self.current
-            delta = wp.position - self.pos
-            dist = float(np.linalg.norm(delta))
-            r0, r1 = Rotation.from_quat(self.quat), Rotation.from_quat(wp.quaternion)
-            angle = float((r0.inv() * r1).magnitude())
-            n_steps = max(dist / (wp.speed * dt), angle / (wp.angular_speed * dt), 0.0)
-            if n_steps > 1.0:
-                frac = 1.0 / n_steps
-                self.pos = self.pos + delta * frac
-                self.quat = Slerp([0, 1], Rotation.concatenate([r0, r1]))([frac]).as_quat()[0]
-                self.gripper = self.gripper  # keep until the waypoint is reached
-                break
-            self.pos, self.quat = wp.position.copy(), np.asarray(wp.quaternion, float).copy()
-            if self.gripper != wp.gripper:
-                self.gripper = wp.gripper
-            if self.hold_left > 0:
-                self.hold_left -= 1
-                break
-            self.current = None
-            if n_steps > 0.0:
-                break
-        return np.concatenate([self.pos, quat_to_rot6d(self.quat), [self.gripper]]).astype(np.float32)

@@ -22,16 +22,15 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Iterator
+from typing import Iterator
 
 import numpy as np
 import pybullet as p
 from scipy.spatial.transform import Rotation, Slerp
 
 from sim.tasks.base import APPROACH, TRANSFER, Waypoint
+from sim.workcell import Workcell
 
-if TYPE_CHECKING:
-    from sim.env import Env
 
 DETOUR_SIDES = ("left", "right", "over")
 
@@ -160,13 +159,13 @@ def _slerp(q0: np.ndarray, q1: np.ndarray, fraction: float) -> np.ndarray:
 
 # Detours ------------------------------------------------------------------------------------
 
-def _xy_box(env: "Env", body: int) -> tuple[np.ndarray, float, float, float]:
+def _xy_box(env: "Workcell", body: int) -> tuple[np.ndarray, float, float, float]:
     """Centre xy, horizontal half-diagonal, bottom and top z of a body's bounding box."""
     lo, hi = (np.asarray(v) for v in p.getAABB(body, physicsClientId=env.cid))
     return 0.5 * (lo[:2] + hi[:2]), 0.5 * float(np.hypot(*(hi[:2] - lo[:2]))), float(lo[2]), float(hi[2])
 
 
-def detour_vias(env: "Env", start: Waypoint, end: Waypoint, obstacle: str, side: str,
+def detour_vias(env: "Workcell", start: Waypoint, end: Waypoint, obstacle: str, side: str,
                 margin: float = 0.03) -> list[Waypoint]:
     """Two via-points that take the held object (or the hand) around ``obstacle`` on ``side``.
 
@@ -210,7 +209,7 @@ def detour_vias(env: "Env", start: Waypoint, end: Waypoint, obstacle: str, side:
     return vias
 
 
-def detour(env: "Env", stream: Iterator[Waypoint], obstacle: str, side: str, margin: float = 0.03) -> Iterator[Waypoint]:
+def detour(env: "Workcell", stream: Iterator[Waypoint], obstacle: str, side: str, margin: float = 0.03) -> Iterator[Waypoint]:
     """The task's ``stream`` with :func:`detour_vias` before its transfer waypoint."""
     previous: Waypoint | None = None
     for wp in stream:

@@ -13,7 +13,6 @@ import pytest
 
 import studio.skills as skills_module
 from studio.language import Embedder, ParseError, Plan, finish_plan, load_objects, model_path, parse
-from studio.language._parse import offline_parser
 from studio.skills import SKILLS, UnknownSkillError, get_skill, skill_names
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from studio.language import ParseError, Plan, as_scene
+from studio.language import ParseError, Plan
 from studio.language._parse import offline_parser
 from studio.skills import SKILLS
 

@@ -1,7 +1,10 @@
-"""The dependency direction of DESIGN.md, checked by parsing every import.
+"""The dependency direction of docs/design.md, checked by parsing every import.
 
 policy imports no other package of ours; sim imports no other package of ours;
-demos may import sim but not policy or studio.
+demos may import sim but not policy or studio. Inside studio the rooms import downward
+(studio/__init__.py): closed_loop, evaluation, skills and language import no room above
+them, teleop not web or cli, web not cli. No module imports itself back through others:
+a cycle is refused, lazy imports and TYPE_CHECKING imports included.
 """
 
 from __future__ import annotations
@@ -55,3 +58,114 @@ def test_dependency_direction(package: str) -> None:
         for bad in sorted(imported_packages(f) & FORBIDDEN[package])
     ]
     assert not violations, "dependency direction broken:\n" + "\n".join(violations)
+
+
+# studio's rooms: a module in the key may not import any module whose name starts with a value.
+ROOMS = {
+    "studio.closed_loop": ("studio.web", "studio.cli", "studio.teleop", "studio.evaluation"),
+    "studio.evaluation": ("studio.web", "studio.cli", "studio.teleop"),
+    "studio.skills": ("studio.web", "studio.cli", "studio.teleop", "studio.closed_loop", "studio.evaluation"),
+    "studio.language": ("studio.web", "studio.cli", "studio.teleop", "studio.closed_loop", "studio.evaluation"),
+    "studio.teleop": ("studio.web", "studio.cli"),
+    "studio.web": ("studio.cli",),
+}
+
+
+def module_names() -> dict[str, Path]:
+    """Every module of ours by dotted name (a package by its own name)."""
+    out = {}
+    for package in ("sim", "policy", "demos", "studio"):
+        for f in (ROOT / package).rglob("*.py"):
+            parts = list(f.relative_to(ROOT).with_suffix("").parts)
+            if parts[-1] == "__init__":
+                parts = parts[:-1]
+            out[".".join(parts)] = f
+    return out
+
+
+def import_graph() -> dict[str, set[str]]:
+    """Module -> the modules of ours it imports anywhere (``from pkg import name`` counts as
+    ``pkg.name`` when that is a module, else as ``pkg``)."""
+    modules = module_names()
+
+    def resolve(name: str) -> str | None:
+        while name and name not in modules:
+            name = name.rpartition(".")[0]
+        return name or None
+
+    graph: dict[str, set[str]] = {}
+    for name, path in modules.items():
+        deps: set[str] = set()
+        package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+        for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+            if isinstance(node, ast.Import):
+                deps.update(r for a in node.names if (r := resolve(a.name)))
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    up = package
+                    for _ in range(node.level - 1):
+                        up = up.rpartition(".")[0]
+                    base = f"{up}.{base}" if base else up
+                for a in node.names:
+                    full = f"{base}.{a.name}"
+                    target = full if full in modules else resolve(base)
+                    if target:
+                        deps.add(target)
+        deps.discard(name)
+        graph[name] = deps
+    return graph
+
+
+def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    found: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in sorted(graph.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                component.append(w)
+                if w == v:
+                    break
+            if len(component) > 1:
+                found.append(sorted(component))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return found
+
+
+def test_cycles_finds_a_lazy_import_loop() -> None:
+    assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+    assert cycles({"a": {"b"}, "b": set()}) == []
+
+
+def test_no_module_imports_itself_back() -> None:
+    found = cycles(import_graph())
+    assert not found, "import cycles (a lazy or TYPE_CHECKING import still counts):\n" + "\n".join(
+        " <-> ".join(c) for c in found)
+
+
+def test_studio_rooms_import_downward() -> None:
+    graph = import_graph()
+    bad = [f"{m} imports {d}" for m, deps in sorted(graph.items()) for d in sorted(deps)
+           for room, forbidden in ROOMS.items()
+           if (m == room or m.startswith(room + ".")) and d.startswith(forbidden)]
+    assert not bad, "studio's rooms import upward:\n" + "\n".join(bad)

@@ -10,7 +10,7 @@ import pybullet as p
 import pytest
 import trimesh
 
-from sim.objects import ObjectSpec, geometry, keypoints, object_mesh, parameters, remove, spawn
+from sim.objects import ObjectSpec, keypoints, object_mesh, parameters, remove, spawn
 from sim._builders import CATEGORY_TABLE
 
 # Expected bounding-box extents (x, y, z) from the resolved size parameters; None = unchecked.

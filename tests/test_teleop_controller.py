@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from studio.teleop.controller import TeleopController, TeleopError, TeleopLimits
+from studio.teleop.controller import TeleopController, TeleopLimits
 from studio.teleop.devices import DeviceUnavailable, SpaceMouse, start_spacemouse
 
 

@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
 
 import numpy as np
 import pybullet as p
 from scipy.spatial.transform import Rotation
 
-if TYPE_CHECKING:
-    from sim.env import Env
+from sim.workcell import Workcell
+
 
 # The hand pointing down with the fingers closing along world y (the home orientation).
 DOWN = Rotation.from_quat([1.0, 0.0, 0.0, 0.0])
@@ -38,7 +37,7 @@ def body_yaw(quat: np.ndarray) -> float:
     return float(Rotation.from_quat(quat).as_euler("xyz")[2])
 
 
-def aabb(env: "Env", name: str) -> tuple[np.ndarray, np.ndarray]:
+def aabb(env: "Workcell", name: str) -> tuple[np.ndarray, np.ndarray]:
     lo, hi = p.getAABB(env.objects[name].body, physicsClientId=env.cid)
     return np.array(lo), np.array(hi)
 
@@ -48,7 +47,7 @@ def rotate_xy(v: np.ndarray, yaw: float) -> np.ndarray:
     return np.array([c * v[0] - s * v[1], s * v[0] + c * v[1]])
 
 
-def local_to_world(env: "Env", name: str, local: np.ndarray) -> np.ndarray:
+def local_to_world(env: "Workcell", name: str, local: np.ndarray) -> np.ndarray:
     pos, quat = env.object_pose(name)
     return pos + Rotation.from_quat(quat).apply(np.asarray(local, float))
 

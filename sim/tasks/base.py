@@ -15,14 +15,13 @@ Timeline of one control step (10 Hz, ``substeps`` physics steps at 240 Hz)::
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, ClassVar, Iterator
+from typing import Any, ClassVar, Iterator
 
 import numpy as np
 
 from sim.types import GRIPPER_CLOSED, GRIPPER_OPEN
+from sim.workcell import Workcell
 
-if TYPE_CHECKING:  # the env passes itself to the hooks; no import cycle at run time
-    from sim.env import Env
 
 PAPER_OBSTACLES: tuple[str, ...] = ("bottle", "box", "kettle", "phone", "laptop")
 # Waypoint phases that expert styles and detours act on (sim/experts.py).
@@ -68,33 +67,33 @@ class Task:
         """A JSON-able variation (positions, yaw, colours) drawn from ``rng``."""
         raise NotImplementedError
 
-    def build(self, env: "Env") -> None:
+    def build(self, env: "Workcell") -> None:
         """Spawn the task's objects for ``self.variation`` with ``env.add_object``."""
         raise NotImplementedError
 
-    def target_names(self, env: "Env") -> list[str]:
+    def target_names(self, env: "Workcell") -> list[str]:
         """Names of the objects whose clouds condition the policy, in category order."""
         return [env.names_by_role("target")[i] for i in range(len(self.target_categories))]
 
-    def instruction(self, env: "Env") -> str:
+    def instruction(self, env: "Workcell") -> str:
         """The task worded for the variation (naming the target when others look alike)."""
         raise NotImplementedError
 
-    def expert(self, env: "Env") -> Iterator[Waypoint]:
+    def expert(self, env: "Workcell") -> Iterator[Waypoint]:
         """Waypoints from privileged poses; may read the env between yields."""
         raise NotImplementedError
 
-    def success(self, env: "Env") -> bool:
+    def success(self, env: "Workcell") -> bool:
         """True once the task is done; must be False for a do-nothing policy."""
         raise NotImplementedError
 
-    def on_substep(self, env: "Env") -> None:
+    def on_substep(self, env: "Workcell") -> None:
         """Optional per-physics-step measurement (contacts along a stroke, ...)."""
 
     def reset_measurements(self) -> None:
         """Clear what ``on_substep`` measured (called on reset)."""
 
-    def path_endpoints(self, env: "Env") -> tuple[np.ndarray, np.ndarray]:
+    def path_endpoints(self, env: "Workcell") -> tuple[np.ndarray, np.ndarray]:
         """(start, end) xy of the expert's transfer path, for automatic obstacle placement.
 
         Default: from the first target to the second (grasp -> place), or from the

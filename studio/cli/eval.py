@@ -5,7 +5,6 @@ simulated workcell (see studio/evaluation.py and policy/probe.py)."""
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 

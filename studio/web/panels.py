@@ -14,8 +14,6 @@ scrubber), training from the collected demonstrations, and recording to ``.viser
 
 from __future__ import annotations
 
-import base64
-import math
 import subprocess
 import sys
 import threading
@@ -487,14 +485,3 @@ class Panels:
             job["status"] = f"trained `{checkpoint}` but could not load it: {exc}"
             return
         job["status"] = f"trained and loaded `{checkpoint}`"
-
-
-def embed_html(recording: bytes) -> str:
-    """A standalone HTML page that plays a ``.viser`` recording (viser's client, data inline)."""
-    import viser
-
-    client = (Path(viser.__file__).parent / "client" / "build" / "index.html").read_text()
-    data = base64.b64encode(recording).decode("ascii")
-    script = f'<script>window.__VISER_EMBED_DATA__="{data}";window.__VISER_EMBED_CONFIG__={{darkMode:false}};</script>'
-    head = client.index("</head>")
-    return client[:head] + script + client[head:]

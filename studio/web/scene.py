@@ -18,6 +18,7 @@ pybullet, so a long inference never stalls the view.
 
 from __future__ import annotations
 
+import base64
 import threading
 import time
 from pathlib import Path
@@ -438,8 +439,6 @@ class Scene:
 
     def stop_recording(self, folder: Path) -> list[Path]:
         """Write the recording as ``.viser`` and as a standalone HTML page; returns both paths."""
-        from studio.web.panels import embed_html
-
         recorder, self.recorder = self.recorder, None
         if recorder is None:
             raise RuntimeError("not recording")
@@ -455,3 +454,14 @@ class Scene:
     def animation_step(self) -> int:
         """The denoising step on screen (K = the final plan)."""
         return self._anim_frame
+
+
+def embed_html(recording: bytes) -> str:
+    """A standalone HTML page that plays a ``.viser`` recording (viser's client, data inline)."""
+    import viser
+
+    client = (Path(viser.__file__).parent / "client" / "build" / "index.html").read_text()
+    data = base64.b64encode(recording).decode("ascii")
+    script = f'<script>window.__VISER_EMBED_DATA__="{data}";window.__VISER_EMBED_CONFIG__={{darkMode:false}};</script>'
+    head = client.index("</head>")
+    return client[:head] + script + client[head:]
