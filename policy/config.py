@@ -1,7 +1,7 @@
 """Configuration of the object-centric diffusion policy and of guided sampling.
 
 Two dataclasses, LeRobot style: :class:`GuidanceParams` is the one guidance schema of
-DESIGN.md (API, GUI, CLI and checkpoint defaults share it) and :class:`PolicyConfig` holds
+docs/design.md (API, GUI, CLI and checkpoint defaults share it) and :class:`PolicyConfig` holds
 everything that shapes the model (observation type, encoder, U-Net preset, horizons,
 scheduler). Both validate in ``__post_init__`` and round-trip through ``to_dict`` /
 ``from_dict`` (plain JSON types), which is how they travel in a checkpoint.
@@ -58,7 +58,7 @@ def _check_known(cls: type, data: Mapping[str, Any]) -> None:
 
 @dataclass(frozen=True)
 class GuidanceParams:
-    """Cost guidance of the sampler (paper Algorithms 1 and 2; DESIGN.md's schema).
+    """Cost guidance of the sampler (paper Algorithms 1 and 2; docs/design.md's schema).
 
     The cost is ``D = sum_i relu(q_star - ||pos_i - C_ob||)`` over the trajectory's
     waypoint positions in world metres; the step moves each waypoint by ``rho`` metres

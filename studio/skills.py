@@ -1,7 +1,7 @@
 """The skill registry: one table, skill name -> task -> checkpoint -> target categories.
 
 The instruction parser (``studio.language``), the studio and evaluation all read this table
-(DESIGN.md, "Contract surfaces"). A skill is a trained policy for one simulator task; its
+(docs/design.md, "Contract surfaces"). A skill is a trained policy for one simulator task; its
 ``targets`` are the object categories whose segmented clouds condition the policy, in the
 order the policy was trained with them (pour: bowl, then pan). A plan whose targets do not
 fit these categories is refused.

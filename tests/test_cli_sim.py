@@ -1,4 +1,4 @@
-"""The `lan-o3dp sim ...` contract of DESIGN.md, run as a user runs it (subprocess)."""
+"""The `lan-o3dp sim ...` contract of docs/design.md, run as a user runs it (subprocess)."""
 
 from __future__ import annotations
 

@@ -169,3 +169,18 @@ def test_studio_rooms_import_downward() -> None:
            for room, forbidden in ROOMS.items()
            if (m == room or m.startswith(room + ".")) and d.startswith(forbidden)]
     assert not bad, "studio's rooms import upward:\n" + "\n".join(bad)
+
+
+def test_nothing_points_outside_the_repository() -> None:
+    """The design lives in docs/design.md: no file of ours cites a design file or folder beside
+    the repository (a clone has neither)."""
+    outside = ("../" + "shared", "DESIGN" + ".md")
+    suffixes = {".py", ".md", ".js", ".html", ".toml", ".json"}
+    skip = {".venv", ".git", "runs", "node_modules", "results"}
+    hits = []
+    for f in ROOT.rglob("*"):
+        if f.suffix not in suffixes or not f.is_file() or skip & set(f.relative_to(ROOT).parts):
+            continue
+        text = f.read_text(errors="replace")
+        hits += [f"{f.relative_to(ROOT)}: {word}" for word in outside if word in text]
+    assert not hits, "these files point outside the repository (cite docs/design.md):\n" + "\n".join(hits)

@@ -4,7 +4,7 @@
  * arm 200 ms after the stream stops). Messages follow studio/teleop/messages.py, documented
  * in docs/teleop.md. Buttons become gripper / record / reset messages on their press.
  *
- * World frame (DESIGN.md): x forward across the table, y to the robot's left, z up.
+ * World frame (docs/design.md): x forward across the table, y to the robot's left, z up.
  * Loads as a browser script (window.LanTeleop; device.html starts it) or under Node (tests).
  */
 (function (root) {

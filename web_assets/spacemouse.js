@@ -1,7 +1,7 @@
 /*
  * 3Dconnexion SpaceMouse decoder for WebHID input reports (no dependencies).
  *
- * Report layouts (DESIGN.md, "machine facts"; the report id is not part of `data`):
+ * Report layouts (docs/design.md, "machine facts"; the report id is not part of `data`):
  *   report 1, 6 bytes  : translation x, y, z as little-endian int16 (older units, e.g.
  *                        SpaceNavigator 0x046D:0xC626; rotation comes in report 2)
  *   report 1, 12 bytes : translation x, y, z then rotation rx, ry, rz (newer and wireless

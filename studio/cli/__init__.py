@@ -5,7 +5,7 @@ its sub-parsers to the top-level ``commands`` and to ``bench``; a sub-parser's h
 set with ``set_defaults(handler=fn)`` and receives the parsed namespace. Heavy imports
 (torch, pybullet) stay inside handlers so that ``lan-o3dp --help`` is instant.
 
-Contract (DESIGN.md): ``--json`` prints exactly one JSON document on stdout; a user error
+Contract (docs/design.md): ``--json`` prints exactly one JSON document on stdout; a user error
 raises :class:`CliError`, which exits 2 and, under ``--json``, prints ``{"error": ...}``.
 """
 

@@ -3,7 +3,7 @@
 Meaning (which object, which skill) comes from sentence embeddings; these closed-class
 tables only tell the parser how a sentence is built: which words open an obstacle clause,
 which pick one object out of several (colour, side, order), and which are grammar.
-Spatial words follow DESIGN.md's world frame: "left" is larger y, "front"/"far" larger x,
+Spatial words follow docs/design.md's world frame: "left" is larger y, "front"/"far" larger x,
 "back"/"near" smaller x, "nearest" closest to the robot base.
 """
 
@@ -91,7 +91,7 @@ NON_OBJECT_NOUNS: frozenset[str] = frozenset(
     moment second seconds way direction manner care caution bit lot couple pair""".split()
 )
 
-# Colour words and their canonical names (DESIGN.md's colours; a few common aliases).
+# Colour words and their canonical names (docs/design.md's colours; a few common aliases).
 COLOR_ALIASES: dict[str, str] = {
     "red": "red", "scarlet": "red", "crimson": "red", "maroon": "red",
     "green": "green", "lime": "green", "olive": "green",

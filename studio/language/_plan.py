@@ -1,6 +1,6 @@
 """The plan schema, the scene's objects, and the checks every backend's plan must pass.
 
-A plan (DESIGN.md) is ``{"skill", "targets", "obstacles", "source", "warnings"}``: the skill
+A plan (docs/design.md) is ``{"skill", "targets", "obstacles", "source", "warnings"}``: the skill
 to run, the names of its target objects in the order the skill expects their categories,
 the names of the obstacles, which backend made it, and notices for the user. Every name
 is an object of the scene; :func:`finish_plan` makes sure of it, fills a target the sentence

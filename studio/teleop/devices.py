@@ -6,7 +6,7 @@ one implementation is :class:`SpaceMouse`, through the optional ``pyspacemouse``
 (not a dependency: ``pip install pyspacemouse`` and the system's hidapi). :func:`pump`
 streams a device into a :class:`~studio.teleop.TeleopController` on a thread.
 
-Axis mapping (world frame of DESIGN.md, operator seated behind the robot base looking
+Axis mapping (world frame of docs/design.md, operator seated behind the robot base looking
 along +x): pushing the cap away is +x, left is +y, lifting is +z. pyspacemouse reports x to
 the right, y away from the user and z up (its device specs already flip the raw HID signs),
 so ``linear = (y, -x, z)`` and ``angular = (roll, pitch, -yaw)``. Button 0 held = rotation

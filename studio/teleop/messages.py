@@ -7,7 +7,7 @@ record message), :class:`ErrorMessage` (a malformed or refused message; nothing 
 ``docs/teleop.md`` documents the same schema for people writing clients.
 
 Twists are normalised: each component lies in [-1, 1] and the server scales it by its speed
-limits (0.25 m/s, 0.6 rad/s by default), in the world frame of DESIGN.md (x forward across
+limits (0.25 m/s, 0.6 rad/s by default), in the world frame of docs/design.md (x forward across
 the table, y to the robot's left, z up; angular components are a rotation vector rate about
 those axes).
 """

@@ -1,6 +1,6 @@
 """The studio's HTTP API (FastAPI): routes, pydantic models, the control token.
 
-Routes (DESIGN.md's contract): ``GET /api/health``, ``GET /api/tasks``, ``GET /api/policies``,
+Routes (docs/design.md's contract): ``GET /api/health``, ``GET /api/tasks``, ``GET /api/policies``,
 ``GET|PUT /api/guidance``, ``POST /api/instruction``, ``POST /api/rollouts``,
 ``GET /api/rollouts/state``, ``GET /api/demos``; OpenAPI at ``/docs``. Static files: the
 device page of ``web_assets/`` at ``/device/`` and viser's client bundle at ``/viser/``
@@ -81,7 +81,7 @@ def _guidance_model() -> type[BaseModel]:
 
 
 Guidance = _guidance_model()
-Guidance.__doc__ = "Guidance parameters (DESIGN.md's schema, derived from policy.GuidanceParams)."
+Guidance.__doc__ = "Guidance parameters (docs/design.md's schema, derived from policy.GuidanceParams)."
 
 
 class Instruction(BaseModel):
