@@ -104,6 +104,9 @@ class GuidanceParams:
     arm: bool = True
     # Executed action steps while a correction is active; None = the policy's own.
     execute: int | None = None
+    # Measure each obstacle with the volume behind its visible surface (the camera sees only its
+    # front), not its visible points alone.
+    fill: bool = True
 
     def __post_init__(self) -> None:
         if self.mode not in GUIDANCE_MODES:
@@ -136,7 +139,7 @@ class GuidanceParams:
             not isinstance(self.execute, int) or isinstance(self.execute, bool) or not 1 <= self.execute <= 64
         ):
             raise ValueError(f"guidance execute must be an integer in 1..64 or None, got {self.execute=!r}")
-        for name in ("xy_only", "last_step", "hysteresis", "arm"):
+        for name in ("xy_only", "last_step", "hysteresis", "arm", "fill"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"guidance {name} must be true or false, got {name}={getattr(self, name)!r}")
 

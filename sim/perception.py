@@ -71,7 +71,8 @@ def scene_points(depth: np.ndarray, segmentation: np.ndarray, backproject, n: in
     return farthest_point_sample(pts, n)[0]
 
 
-def fill_behind(points: np.ndarray, eye: np.ndarray, *, layers: int = 2, max_depth: float = 0.25) -> np.ndarray:
+def fill_behind(points: np.ndarray, eye: np.ndarray, *, layers: int = 2, max_depth: float = 0.25,
+                floor: float | None = None, footprint: bool = False) -> np.ndarray:
     """One object's segmented cloud with the volume behind it: the camera sees the object's
     front surface only, and the object goes on behind it, away from the camera.
 
@@ -84,9 +85,12 @@ def fill_behind(points: np.ndarray, eye: np.ndarray, *, layers: int = 2, max_dep
     Args:
         points: ``(M, 3)`` world points of one object.
         eye: ``(3,)`` the camera's position.
+        floor: drop filled points below this height (an object resting on the table: z = 0).
+        footprint: drop filled points outside the visible points' outline seen from above (an
+            object seen from above, its whole outline in view: a bowl or a brush on the table).
 
     Returns:
-        ``((1 + layers) * M, 3)`` float32 points, the visible ones first.
+        ``(M', 3)`` float32 points, the visible ones first (at most ``(1 + layers) * M``).
     """
     pts = np.asarray(points, np.float64)
     if len(pts) == 0 or layers < 1:
@@ -99,5 +103,15 @@ def fill_behind(points: np.ndarray, eye: np.ndarray, *, layers: int = 2, max_dep
     across -= (across @ view)[:, None] * view  # spread perpendicular to the view
     width = 2.0 * float(np.linalg.norm(across, axis=1).max())
     depth = min(width, max_depth)
-    shells = [pts] + [pts + rays * (depth * (k + 1) / layers) for k in range(layers)]
-    return np.concatenate(shells).astype(np.float32)
+    behind = np.concatenate([pts + rays * (depth * (k + 1) / layers) for k in range(layers)])
+    keep = np.ones(len(behind), bool)
+    if floor is not None:
+        keep &= behind[:, 2] >= floor
+    if footprint and len(pts) >= 4:
+        from scipy.spatial import Delaunay, QhullError
+
+        try:
+            keep &= Delaunay(pts[:, :2]).find_simplex(behind[:, :2]) >= 0
+        except QhullError:  # the outline is a line or a point: nothing behind it to keep
+            keep[:] = False
+    return np.concatenate([pts, behind[keep]]).astype(np.float32)

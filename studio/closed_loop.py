@@ -50,7 +50,8 @@ HELD_POINTS = 64
 # closed: the projection keeps following it while its cloud comes this near the grasp point.
 HOLD_TRACK_RADIUS = 0.06
 # The held object's first view in the hand is filled behind, along the camera's rays, at most this
-# deep and down to the table top (its underside is never seen); later views add what they see.
+# deep, down to the table top and within its outline seen from above (its underside is never
+# seen); later views add what they see.
 HELD_FILL_DEPTH = 0.1
 
 
@@ -396,7 +397,7 @@ class ClosedLoop:
             name, pts = None, None
             if uses_held(g) and len(side.obs.obstacle_points) > 0:
                 name, pts = self._held(side)
-            obstacle = self._obstacle_volume(side) if g.projects else side.obs.obstacle_points
+            obstacle = self._obstacle_volume(side) if (g.projects and g.fill) else side.obs.obstacle_points
             members.append(member_inputs(g, obstacle, robot.ee_position, robot.ee_rot6d, pts))
             held.append(name)
         params, c_ob, carried, cloud = batch_inputs(members, ee)
@@ -444,8 +445,8 @@ class ClosedLoop:
             return
         seen = carried_offsets(pts, robot.ee_position, robot.ee_rot6d)
         if name != side.held_name or side.held_surface is None:
-            filled = fill_behind(pts, side.obs.camera.world_T_camera[:3, 3], max_depth=HELD_FILL_DEPTH)
-            filled = filled[filled[:, 2] >= 0.0]  # down to the table top at most
+            filled = fill_behind(pts, side.obs.camera.world_T_camera[:3, 3], max_depth=HELD_FILL_DEPTH,
+                                 floor=0.0, footprint=True)  # down to the table, within its outline
             side.held_name, side.held_surface = name, seen
             side.held_offsets = carried_offsets(filled, robot.ee_position, robot.ee_rot6d)
         else:
