@@ -24,14 +24,15 @@ $(STAMP): pyproject.toml
 	$(PIP) install -q -e '.[dev]'
 	@touch $(STAMP)
 
-# The whole suite (what CI runs): budget 10 minutes on 2 quiet cores; measured 15.5 min
-# (499 tests, 2026-12-17, a quiet 2-core AMD EPYC), so it is over budget. test-quick leaves
-# out the tests marked slow (closed-loop rates, Chromium, physics acceptance checks).
+# The whole suite, what CI runs: one pytest worker per core (pytest-xdist, a file per worker at a
+# time), one torch thread each (tests/conftest.py). Budget: 10 minutes on 2 quiet cores.
+# test-quick leaves out the tests marked slow (closed-loop rates, Chromium, physics checks).
+WORKERS ?= auto
 test: setup
-	$(PY) -m pytest tests
+	$(PY) -m pytest tests -n $(WORKERS) --dist loadfile
 
 test-quick: setup
-	$(PY) -m pytest tests -m "not slow"
+	$(PY) -m pytest tests -n $(WORKERS) --dist loadfile -m "not slow"
 
 studio: setup
 	.venv/bin/lan-o3dp studio

@@ -30,6 +30,7 @@ from .diffusion import (
     SCENE_POINTS,
     STATE,
     DiffusionPolicyModel,
+    InferenceCancelled,
     SampleHistory,
     SampleResult,
 )
@@ -48,6 +49,7 @@ __all__ = [
     "GUIDANCE_MODES",
     "GuidanceParams",
     "IMAGE",
+    "InferenceCancelled",
     "LinearNormalizer",
     "POINTS",
     "Policy",

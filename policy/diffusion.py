@@ -77,6 +77,10 @@ def make_scheduler(config: PolicyConfig, kind: str, steps: int, *, clip_range: f
     return scheduler
 
 
+class InferenceCancelled(Exception):
+    """Raised by :meth:`DiffusionPolicyModel.sample` when its ``cancel`` callback says so."""
+
+
 @dataclass
 class SampleHistory:
     """The denoising history of one :meth:`DiffusionPolicyModel.sample` call, world units.
@@ -243,6 +247,7 @@ class DiffusionPolicyModel(nn.Module):
         arm: ArmSpheres | None = None,
         sides: Sequence[np.ndarray | None] | None = None,
         anchors: np.ndarray | None = None,
+        cancel: Callable[[], bool] | None = None,
     ) -> SampleResult:
         """Draw ``B`` action trajectories, each member with its own guidance.
 
@@ -270,6 +275,9 @@ class DiffusionPolicyModel(nn.Module):
                 (:attr:`policy.projection.Projection.side`), or None.
             anchors: ``(B, 3)`` where each member's robot was last sent (the projection starts
                 its correction there); None: the sampled plan's own first waypoint.
+            cancel: asked before every denoising step; when it returns True the call raises
+                :class:`InferenceCancelled` (a studio's reset or pause does not wait for a long
+                inference).
 
         Returns:
             :class:`SampleResult` with ``actions (B, Ta, Da)`` in world units.
@@ -303,6 +311,8 @@ class DiffusionPolicyModel(nn.Module):
         timesteps = [int(t) for t in scheduler.timesteps]
         hist_ak, hist_a0, hist_cost, hist_guided = [], [], [], []
         for i, t in enumerate(timesteps):
+            if cancel is not None and cancel():
+                raise InferenceCancelled(f"cancelled before denoising step {i} of {len(timesteps)}")
             guided = torch.tensor([p.guides_step(i, len(timesteps)) for p in params])
             any_guided = bool(guided.any())
             need_graph = bool((guided & exact).any())

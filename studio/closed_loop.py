@@ -34,7 +34,7 @@ from typing import Any, Iterable, Sequence
 import numpy as np
 import torch
 
-from policy import STATE, DiffusionPolicyModel, GuidanceParams, SampleResult
+from policy import STATE, DiffusionPolicyModel, GuidanceParams, InferenceCancelled, SampleResult
 from policy.diffusion import OBS_KEY
 from policy.guidance import carried_offsets
 from policy.inputs import batch_inputs, member_inputs, uses_held
@@ -261,6 +261,9 @@ class ClosedLoop:
         self.control_step = 0
         self.sim_time = 0.0
         self._shadow: Any = None  # sim.arm_shadow.ArmShadow, made at the first projection with the arm
+        # Asked between denoising steps; True cancels the inference (policy.InferenceCancelled) and
+        # the loop stays as it was (the studio's reset and pause set it).
+        self.cancel: Any = None
 
     # ----- set-up -----
     @property
@@ -343,18 +346,19 @@ class ClosedLoop:
         taken = [not s.queue and not s.figures.done for s in self.sides]
         if not any(taken):
             taken = [True] * len(self.sides)
+        saved = [s.rng.bit_generator.state for s in self.sides]  # restored if the inference is cancelled
         drawn = [int(s.rng.integers(0, 2**62)) if t else None for s, t in zip(self.sides, taken)]
         first = next(d for d in drawn if d is not None)
         seeds = [first if d is None else d for d in drawn]  # sides planning together share A_T and each z
         t0 = time.perf_counter()
         with torch.no_grad():
             cond = self.model.encode_obs(obs)
-        result = self.model.sample(obs, guidance=params, c_ob=c_ob, seed=seeds,
-                                   return_history=self.record_history, cond=cond, carried=carried,
-                                   obstacle_cloud=cloud, arm=self._arm_spheres,
-                                   sides=[s.detour_side for s in self.sides],
-                                   anchors=np.stack([s.obs.robot.ee_position if s.last_command is None else s.last_command
-                                                     for s in self.sides]))
+        try:
+            result = self._sample(obs, params, c_ob, seeds, cond, carried, cloud)
+        except InferenceCancelled:
+            for side, state in zip(self.sides, saved):
+                side.rng.bit_generator.state = state
+            raise
         wall = time.perf_counter() - t0
         start = to - 1
         projections = result.projection or [None] * len(self.sides)
@@ -373,6 +377,13 @@ class ClosedLoop:
                                         min(c for c, t in zip(counts, taken) if t), held, list(projections),
                                         taken, counts)
         return self.last_inference
+
+    def _sample(self, obs: dict, params: list[GuidanceParams], c_ob: Any, seeds: list[int], cond: Any,
+                carried: Any, cloud: Any) -> SampleResult:
+        anchors = np.stack([s.obs.robot.ee_position if s.last_command is None else s.last_command for s in self.sides])
+        return self.model.sample(obs, guidance=params, c_ob=c_ob, seed=seeds, return_history=self.record_history,
+                                 cond=cond, carried=carried, obstacle_cloud=cloud, arm=self._arm_spheres,
+                                 sides=[s.detour_side for s in self.sides], anchors=anchors, cancel=self.cancel)
 
     def _arm_spheres(self, member: int, plan: np.ndarray) -> np.ndarray:
         """The arm's link spheres along ``plan`` for side ``member`` (offsets from each waypoint's

@@ -14,7 +14,7 @@ from policy import GuidanceParams, build_model, closest_obstacle_point
 from policy.guidance import body_offsets, carried_offsets, hinge_cost, hinge_cost_grad, rot6d_to_matrix
 from sim.rotations import quat_to_rot6d, rot6d_to_matrix as rot6d_to_matrix_np
 from studio.closed_loop import ClosedLoop, env_options, held_object
-from tests.test_policy_model import make_episodes, obs_batch, small_config
+from tests._policy_data import make_episodes, obs_batch, small_config
 
 IDENTITY6 = torch.tensor([1.0, 0, 0, 0, 1, 0])
 

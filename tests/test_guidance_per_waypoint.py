@@ -13,7 +13,7 @@ from policy import GuidanceParams, Policy, build_model
 from policy.guidance import (CLOUD_POINTS, hinge_cost, hinge_cost_grad, nearest_obstacle_points,
                              subsample_cloud)
 from studio.closed_loop import ClosedLoop, env_options
-from tests.test_policy_model import make_episodes, obs_batch, small_config
+from tests._policy_data import make_episodes, obs_batch, small_config
 
 # A path along +x at y = 0 and a long obstacle beside it: points along x from 0.40 to 0.60 at y = 0.05.
 PATH = torch.stack([torch.linspace(0.30, 0.70, 16), torch.zeros(16), torch.full((16,), 0.2)], dim=-1)[None]

@@ -25,7 +25,7 @@ from policy import (
 from policy.encoders import DP3Encoder, MLPResidualEncoder, PointNetEncoder, ResNet18Encoder
 from policy.unet import ConditionalUnet1D
 
-N = 32
+from tests._policy_data import N, make_episodes, obs_batch, small_config
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -35,35 +35,6 @@ def _one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(before)
-
-
-def make_episodes(n: int = 3, t: int = 24, seed: int = 0, **extra_keys: bool) -> list[dict[str, np.ndarray]]:
-    """Episodes whose actions follow the state (so there is something to learn)."""
-    rng = np.random.default_rng(seed)
-    episodes = []
-    for _ in range(n):
-        state = np.cumsum(rng.normal(0, 0.01, (t, 10)), axis=0).astype(np.float32) + 0.3
-        ep = {
-            "point_cloud": (rng.normal(0, 0.02, (t, N, 3)) + [0.5, 0.0, 0.1]).astype(np.float32),
-            "state": state,
-            "action": np.roll(state, -1, axis=0),
-        }
-        if extra_keys.get("scene"):
-            ep["scene_point_cloud"] = rng.normal(0, 0.2, (t, 48, 3)).astype(np.float32)
-        if extra_keys.get("rgb"):
-            ep["img"] = rng.integers(0, 255, (t, 40, 40, 3), dtype=np.uint8)
-        episodes.append(ep)
-    return episodes
-
-
-def small_config(**kw) -> PolicyConfig:
-    values = dict(unet_preset="micro", n_points=N, encoder_dim=16, step_embed_dim=32)
-    values.update(kw)
-    return PolicyConfig(**values)
-
-
-def obs_batch(episodes: list[dict], b: int = 2, key: str = "point_cloud") -> dict[str, np.ndarray]:
-    return {key: np.stack([episodes[0][key][:2]] * b), "state": np.stack([episodes[0]["state"][:2]] * b)}
 
 
 @pytest.mark.parametrize("encoder", [MLPResidualEncoder, DP3Encoder, PointNetEncoder])

@@ -12,7 +12,7 @@ import torch
 
 from policy import GuidanceParams, build_model
 from policy.projection import Bodies, executed_steps, project, step_limit
-from tests.test_policy_model import make_episodes, obs_batch, small_config
+from tests._policy_data import make_episodes, obs_batch, small_config
 
 DOWN6 = np.array([1.0, 0, 0, 0, -1, 0])  # the hand pointing down
 

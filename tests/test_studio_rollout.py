@@ -158,3 +158,79 @@ def test_the_held_object_is_carried_in_the_hand_once_perception_loses_it() -> No
     # the kept points lie on the bowl where it is now, and spread over it
     assert np.median(cKDTree(surface).query(pts)[0]) < 0.015
     assert np.quantile(cKDTree(pts).query(surface)[0], 0.9) < 0.04
+
+
+def test_a_cancelled_inference_changes_nothing_and_the_loop_goes_on() -> None:
+    from policy import InferenceCancelled
+
+    g = GuidanceParams(mode="clean", rho=0.01, steps=4)
+    loop, twin = _loop([g, g.replace(mode="none")]), _loop([g, g.replace(mode="none")])
+    loop.cancel = lambda: True
+    with pytest.raises(InferenceCancelled):
+        loop.step()
+    assert loop.control_step == 0 and loop.n_inferences == 0 and loop.needs_inference
+    loop.cancel = None
+    for _ in range(3):  # the loop goes on exactly as one that was never cancelled
+        loop.step()
+        twin.step()
+    np.testing.assert_array_equal(np.asarray(loop.sides[0].trail), np.asarray(twin.sides[0].trail))
+
+
+def test_a_reset_cancels_the_running_inference_instead_of_waiting_for_it() -> None:
+    import threading
+
+    from studio.web.state import StudioState
+
+    state = StudioState("pour", env_factory=lambda task: sim.Env(task, n_points=64, image_size=(64, 64)),
+                        policy_config=TINY, shipped=False)
+    state.set_guidance(GuidanceParams(mode="clean", rho=0.01, steps=100, grad="exact", scheduler="ddpm"))
+    entered = threading.Event()
+    flag = state.loop.cancel
+
+    def cancel() -> bool:  # the sampler asks before every denoising step
+        entered.set()
+        return flag()
+
+    state.loop.cancel = cancel
+    out: list = []
+    worker = threading.Thread(target=lambda: out.append(state.step_once()))
+    worker.start()
+    assert entered.wait(60), "the inference did not start"
+    state.reset(5)  # must cancel the 100-step inference in flight, then reset
+    worker.join(60)
+    assert out == [[]], "the step in flight should have been cancelled"
+    assert state.seed == 5 and state.loop.control_step == 0 and state.loop.n_inferences == 0
+    assert state.snapshot()["seed"] == 5
+    for env in state.loop.envs:
+        env.close()
+
+
+def test_a_guidance_edit_never_waits_for_the_stepping_lock() -> None:
+    import threading
+
+    from studio.web.state import StudioState
+
+    state = StudioState("pour", env_factory=lambda task: sim.Env(task, n_points=64, image_size=(64, 64)),
+                        policy_config=TINY, shipped=False)
+    held, release = threading.Event(), threading.Event()
+
+    def hold_the_lock() -> None:  # as a long inference does
+        with state.lock:
+            held.set()
+            release.wait(60)
+
+    holder = threading.Thread(target=hold_the_lock)
+    holder.start()
+    assert held.wait(30)
+    editor = threading.Thread(target=lambda: state.set_guidance(state.guidance.replace(rho=0.123)))
+    editor.start()
+    editor.join(30)
+    try:
+        assert not editor.is_alive(), "the guidance edit waited for the stepping lock"
+        assert state.loop.sides[0].guidance.rho == pytest.approx(0.123)
+        assert state.snapshot()["sides"][0]["guidance"]["rho"] == pytest.approx(0.123)
+    finally:
+        release.set()
+        holder.join()
+        for env in state.loop.envs:
+            env.close()

@@ -25,7 +25,7 @@ from typing import Any, Callable
 import numpy as np
 import torch
 
-from policy import DiffusionPolicyModel, GuidanceParams, LinearNormalizer, PolicyConfig, load_model
+from policy import DiffusionPolicyModel, GuidanceParams, InferenceCancelled, LinearNormalizer, PolicyConfig, load_model
 from studio.closed_loop import ClosedLoop
 
 SIDE_LABELS = ("guided", "unguided")
@@ -138,6 +138,11 @@ class StudioState:
     def __init__(self, task: str, *, env_factory: Callable[[str], Any], policy_config: PolicyConfig | None = None,
                  seed: int = 0, obstacles: tuple[str, ...] = ("box",), shipped: bool = True) -> None:
         self.lock = threading.RLock()
+        # Guidance edits take this lock, never the stepping one: they replace each side's
+        # GuidanceParams, which the loop reads once at the start of an inference.
+        self._guidance_lock = threading.Lock()
+        # Set by reset and pause: the running inference stops between two denoising steps.
+        self.cancel = threading.Event()
         self.env_factory = env_factory
         self.policy_config = policy_config
         self.shipped = shipped
@@ -163,6 +168,7 @@ class StudioState:
         default = model.config.guidance if model.config.guidance.mode != "none" else GuidanceParams()
         self.source = source
         self.loop = ClosedLoop(model, envs, guidance=[default, default.replace(mode="none")], seed=self.seed)
+        self.loop.cancel = self.cancel.is_set
         self.loop.reset(self.seed, obstacles=self.obstacles)
         self.traces = [SideTrace() for _ in SIDE_LABELS]
         self.version += 1
@@ -218,26 +224,41 @@ class StudioState:
         return self.loop.sides[0].guidance
 
     def set_guidance(self, params: GuidanceParams) -> None:
-        """New guidance for the guided side; the unguided side follows its scheduler and steps."""
-        with self.lock:
+        """New guidance for the guided side; the unguided side follows its scheduler and steps.
+        Takes effect at the next inference and never waits for a running one."""
+        with self._guidance_lock:
             self.loop.set_guidance(0, params)
             other = self.loop.sides[1].guidance
             self.loop.set_guidance(1, other.replace(scheduler=params.scheduler, steps=params.steps))
-            self.guidance_version += 1
-            self._publish_state()
+            self._guidance_changed()
         self.notify("guidance")
 
     def set_compare_guidance(self, params: GuidanceParams) -> None:
         """Guidance of the comparison side (side 1; mode none = the unguided baseline)."""
-        with self.lock:
+        with self._guidance_lock:
             self.loop.set_guidance(1, params.replace(scheduler=self.guidance.scheduler, steps=self.guidance.steps))
-            self.guidance_version += 1
-            self._publish_state()
+            self._guidance_changed()
         self.notify("guidance")
+
+    def _guidance_changed(self) -> None:
+        """The published document with the new guidance (call with the guidance lock held)."""
+        self.guidance_version += 1
+        doc = dict(self._state_doc)
+        doc["sides"] = [{**row, "guidance": side.guidance.to_dict()} for row, side in zip(doc["sides"], self.loop.sides)]
+        self._state_doc = doc
 
     # ----- scene -----
     def reset(self, seed: int | None = None) -> None:
-        """Both sides back to the start of scene ``seed`` (default: the current seed)."""
+        """Both sides back to the start of scene ``seed`` (default: the current seed). A running
+        inference is cancelled between two denoising steps, so this waits one step at most."""
+        self.cancel.set()
+        try:
+            self._reset(seed)
+        finally:
+            self.cancel.clear()
+        self.notify("reset")
+
+    def _reset(self, seed: int | None) -> None:
         with self.lock:
             if seed is not None:
                 self.seed = int(seed)
@@ -251,7 +272,6 @@ class StudioState:
             self.traces = [SideTrace() for _ in SIDE_LABELS]
             self.version += 1
             self._capture()
-        self.notify("reset")
 
     def load_checkpoint(self, path: str | Path) -> None:
         """Run the checkpoint at ``path`` on both sides from now on (no restart), and reset."""
@@ -259,6 +279,7 @@ class StudioState:
         with self.lock:
             guidance = [s.guidance for s in self.loop.sides]
             self.loop = ClosedLoop(model, self.loop.envs, guidance=guidance, seed=self.seed)
+            self.loop.cancel = self.cancel.is_set
             self.source = PolicySource(f"checkpoint {Path(path)}", Path(path), False)
         self.reset()
 
@@ -370,10 +391,14 @@ class StudioState:
 
     # ----- stepping -----
     def step_once(self) -> list[Any]:
-        """One control step of both sides (with an inference when the action queue is empty)."""
+        """One control step of both sides (with an inference when an action queue is empty); no
+        step (``[]``) when a reset or pause cancelled the inference."""
         with self.lock:
             inferred = self.loop.needs_inference
-            infos = self.loop.step()
+            try:
+                infos = self.loop.step()
+            except InferenceCancelled:
+                return []
             self.control_steps_total += 1
             for trace, side in zip(self.traces, self.loop.sides):
                 c = side.figures.clearance
@@ -415,15 +440,19 @@ class Runner:
         self._thread.start()
 
     def start(self) -> None:
+        self.state.cancel.clear()
         self.running = True
         self._wake.set()
 
     def pause(self) -> None:
+        """Stop after the step in progress; a running inference is cancelled, not waited for."""
         self.running = False
+        self.state.cancel.set()
 
     def single_step(self) -> None:
         """One control step while paused."""
         self.running = False
+        self.state.cancel.clear()
         self._pending_steps += 1
         self._wake.set()
 
