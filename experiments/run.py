@@ -297,6 +297,32 @@ def blocked_acceptance() -> list[tuple[str, str]]:
             for t in ("pour", "brush", "tape_to_drawer")]
 
 
+# Issue 19: the project mode (beyond the paper) on the blocked-path scenes, 30 scenes a setting,
+# the paper's clean mode and the unguided policy as sides of the same batch. tape_to_drawer's
+# kettle fits no blocked scene (0 of 440 seeds), so it runs on the slide scenes.
+PROJECT_EPISODES = 30
+PROJECT_SETTINGS = (("pour", "bottle", "blocked"), ("tape_to_drawer", "kettle", "slide"), ("brush", "kettle", "blocked"))
+# The blocked-path verdicts listed in sim/data/blocked/ (sim blocked --write): (task, obstacle, seeds).
+BLOCKED_LISTS = (("pour", "bottle", "40:120"), ("brush", "kettle", "40:1200"), ("pour", "box", "40:100"),
+                 ("pour", "phone", "40:100"), ("pour", "laptop", "40:100"), ("pour", "kettle", "40:100"),
+                 ("tape_to_drawer", "bottle", "40:140"))
+
+
+def blocked_lists() -> list[tuple[str, str]]:
+    return [(f"blocked_list_{t}_{o}", f"sim blocked --task {t} --obstacles {o} --seeds {seeds} --write --json")
+            for t, o, seeds in BLOCKED_LISTS]
+
+
+def blocked_project() -> list[tuple[str, str]]:
+    cmds = []
+    for t, o, placement in PROJECT_SETTINGS:
+        seed = BLOCKED_EVAL_SEED if placement == "blocked" else 0
+        cmds.append((f"{t}_project_avoid_{o}", f"eval avoidance --task {t} --checkpoint studio/checkpoints/{t} --obstacle {o} "
+                                               f"--placement {placement} --seed {seed} --episodes {PROJECT_EPISODES} "
+                                               "--modes none,clean,project --json"))
+    return cmds
+
+
 GROUPS = {
     "pour": lambda: task_group("pour", TASK_OBSTACLES["pour"]),
     "pour_generalisation": pour_generalisation,
@@ -325,6 +351,8 @@ GROUPS = {
     "blocked_brush": lambda: blocked_human("brush"),
     "blocked_acceptance": blocked_acceptance,
     "expert_styles": expert_styles,
+    "blocked_lists": blocked_lists,
+    "blocked_project": blocked_project,
 }
 
 

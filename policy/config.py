@@ -105,8 +105,9 @@ class GuidanceParams:
     # Executed action steps while a correction is active; None = the policy's own.
     execute: int | None = None
     # Measure each obstacle with the volume behind its visible surface (the camera sees only its
-    # front), not its visible points alone.
-    fill: bool = True
+    # front), not its visible points alone. Off by default: on 16 blocked scenes it cost more
+    # successes (wider detours that pour beside the pan) than the contacts it saved.
+    fill: bool = False
 
     def __post_init__(self) -> None:
         if self.mode not in GUIDANCE_MODES:

@@ -171,7 +171,7 @@ def _guidance_flags(args: argparse.Namespace) -> dict:
         "last_step": False if args.no_last_step else None, "cost": args.cost, "c_ob": args.c_ob,
         "margin": args.margin, "smooth": args.smooth, "execute": args.execute,
         "hysteresis": False if args.no_hysteresis else None, "arm": False if args.no_arm else None,
-        "fill": False if args.no_fill else None,
+        "fill": True if args.fill else None,
     }.items() if v is not None}
 
 
@@ -353,4 +353,4 @@ def _guidance_args(a: argparse.ArgumentParser) -> None:
     project.add_argument("--execute", type=int, default=None, help="executed steps while a correction is active")
     project.add_argument("--no-hysteresis", action="store_true", help="choose the detour side afresh every inference")
     project.add_argument("--no-arm", action="store_true", help="check the grasp point and the held object only")
-    project.add_argument("--no-fill", action="store_true", help="measure obstacles by their visible points alone")
+    project.add_argument("--fill", action="store_true", help="measure obstacles with the volume behind their visible points")
