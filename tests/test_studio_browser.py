@@ -104,3 +104,78 @@ def test_studio_in_chromium(studio, tmp_path) -> None:
             page.screenshot(path=str(tmp_path / "studio_running.png"))
         finally:
             browser.close()
+
+
+@pytest.fixture(scope="module")
+def shipped_studio():
+    if not os.path.exists(CHROMIUM):
+        pytest.skip(f"Debian's Chromium is not installed at {CHROMIUM}")
+    s = Studio("pour", port=free_port(), api_port=free_port(), token=TOKEN, teleop=False, shipped=True,
+               env_factory=default_env_factory(n_points=256, image_size=(64, 64)), scene_hz=10)
+    s.start_background()
+    yield s
+    s.close()
+
+
+def _unlock(page, api: str) -> None:
+    page.goto(f"{api}/")
+    page.wait_for_function("[...window.__viserNodes].some((n) => n.startsWith('/side0/robot/'))", timeout=90_000)
+    page.evaluate("document.querySelectorAll('.mantine-Notification-closeButton').forEach((b) => b.click())")
+    _input(page, "Control token").fill(TOKEN)
+    page.get_by_role("button", name="Unlock controls").click()
+    page.get_by_text("rho (m)").first.wait_for(timeout=30_000)
+
+
+def _shown(page, label: str) -> float:
+    return float(_input(page, label).input_value())
+
+
+def _box(page, label: str):
+    """The visible text box of a viser slider or number control with this label."""
+    return page.locator(f"xpath=//label[normalize-space()='{label}']/following::input[not(@type='hidden')][1]").first
+
+
+def test_after_a_task_switch_and_a_reload_the_panel_works_and_shows_the_numbers_in_use(shipped_studio) -> None:
+    import httpx
+    from playwright.sync_api import sync_playwright
+
+    studio, api = shipped_studio, shipped_studio.api_url
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1280, "height": 800})
+            page.add_init_script(COUNTER_JS)
+            _unlock(page, api)
+            studio.state.set_task("brush")  # as the Task dropdown does; brush calibrates rho at 0.3 m
+            assert _poll(lambda: httpx.get(f"{api}/api/rollouts/state").json()["task"] == "brush")
+            page.reload()
+            page.wait_for_function("[...window.__viserNodes].some((n) => n.startsWith('/side0/robot/'))", timeout=90_000)
+            page.evaluate("document.querySelectorAll('.mantine-Notification-closeButton').forEach((b) => b.click())")
+            _input(page, "Control token").fill(TOKEN)
+            page.get_by_role("button", name="Unlock controls").click()
+            # the whole panel was built: its last guidance control is there
+            page.get_by_text("fill behind obstacles").first.wait_for(timeout=30_000)
+            g = httpx.get(f"{api}/api/guidance").json()
+            for label, field in (("rho (m)", "rho"), ("Q* (m)", "q_star"), ("steps", "steps"), ("margin (m)", "margin"),
+                                 ("smoothness", "smooth")):
+                assert _shown(page, label) == pytest.approx(g[field], abs=1e-6), f"{label} on screen is not the {field} in use"
+            # a value typed past the slider's end is applied and stays, not clamped at the next edit
+            box = _box(page, "rho (m)")
+            box.fill("0.75")
+            box.press("Enter")
+            assert _poll(lambda: abs(httpx.get(f"{api}/api/guidance").json()["rho"] - 0.75) < 1e-9), "typed rho not applied"
+            steps = _box(page, "steps")
+            steps.fill("12")
+            steps.press("Enter")
+            assert _poll(lambda: httpx.get(f"{api}/api/guidance").json()["steps"] == 12)
+            assert httpx.get(f"{api}/api/guidance").json()["rho"] == pytest.approx(0.75)
+            # the rollout buttons act: start, then Reset clears the last episode's trail at once
+            page.get_by_role("button", name="Start").click()
+            assert _poll(lambda: studio.state.loop.control_step >= 3, 90), "Start did nothing"
+            assert _poll(lambda: page.evaluate("window.__viserNodes.has('/side0/trail')"), 30)
+            page.get_by_role("button", name="Reset").click()
+            assert _poll(lambda: studio.state.loop.control_step == 0, 30), "Reset did nothing"
+            assert _poll(lambda: page.evaluate("window.__viserRemoved.has('/side0/trail')"), 30), \
+                "the last episode's trail is still drawn after Reset"
+        finally:
+            browser.close()

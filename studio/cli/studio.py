@@ -53,7 +53,7 @@ CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networki
 COUNTER_JS = """
 (() => {
   window.__viserFrames = 0; window.__viserBatches = 0; window.__viserMessages = 0;
-  window.__viserNodes = new Set(); window.__viserRobotFrames = 0;
+  window.__viserNodes = new Set(); window.__viserRemoved = new Set(); window.__viserRobotFrames = 0;
   const Native = window.Worker;
   window.Worker = function(url, options) {
     const worker = new Native(url, options);
@@ -66,6 +66,8 @@ COUNTER_JS = """
       for (const m of data.messages) {
         if (!m.name) continue;
         const name = String(m.name);
+        if (String(m.type) === 'RemoveSceneNodeMessage') { window.__viserRemoved.add(name); continue; }
+        window.__viserRemoved.delete(name);
         window.__viserNodes.add(name);
         if (name.includes('/robot/')) robot = true;
       }

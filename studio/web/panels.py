@@ -23,14 +23,18 @@ from typing import Any, Callable
 
 import numpy as np
 
-from policy import GUIDANCE_MODES, GuidanceParams
-from policy.config import C_OB_KINDS, COST_KINDS
+from policy import GuidanceParams
 from studio.closed_loop import collisions_text
+from studio.web import guidance_panel
 from studio.web.state import SIDE_LABELS, SPEEDS
 
 RECORDINGS = Path("runs/recordings")
 TRAIN_RUNS = Path("runs/studio_train")
 OBSTACLE_CATEGORIES = ("box", "kettle", "mug", "bottle", "can", "cup", "block", "laptop")
+
+
+def _compare_name(params: GuidanceParams) -> str:
+    return "unguided" if params.mode == "none" else params.mode
 
 
 class _ClientPanel:
@@ -40,6 +44,7 @@ class _ClientPanel:
         self.owner, self.client = owner, client
         self.authorised = False
         self.controls: dict[str, Any] = {}
+        self.guidance: dict[str, Any] = {}  # schema field -> its control (studio.web.guidance_panel)
         gui = client.gui
         gui.configure_theme(control_width="large", show_logo=False, dark_mode=False, show_share_button=False)
         self.header = gui.add_markdown(owner.header_text())
@@ -134,45 +139,29 @@ class _ClientPanel:
 
     def _guidance_controls(self) -> None:
         gui, c = self.client.gui, self.controls
-        g = self.owner.studio.state.guidance
+        state = self.owner.studio.state
         with gui.add_folder("Guidance (next inference)", expand_by_default=True):
-            c["g_mode"] = gui.add_dropdown("mode", GUIDANCE_MODES, initial_value=g.mode)
-            # Ranges hold the value in use (a checkpoint may calibrate rho at 0.3 m; viser refuses
-            # an initial value outside the range and the rest of the panel would not be built).
-            c["g_rho"] = gui.add_slider("rho (m)", 0.0, max(0.5, float(g.rho)), 0.001, float(g.rho))
-            c["g_q_star"] = gui.add_slider("Q* (m)", 0.0, max(0.3, float(g.q_star)), 0.005, float(g.q_star))
-            c["g_steps"] = gui.add_slider("steps", 1, max(100, int(g.steps)), 1, int(g.steps))
-            c["g_scheduler"] = gui.add_dropdown("scheduler", ("ddim", "ddpm"), initial_value=g.scheduler)
-            c["g_grad"] = gui.add_dropdown("gradient", ("exact", "cheap"), initial_value=g.grad)
-            c["g_xy_only"] = gui.add_checkbox("xy only", g.xy_only)
-            c["g_clip"] = gui.add_number("clip (0 = none)", float(g.clip or 0.0), min=0.0, step=0.01)
-            c["g_window"] = gui.add_number("window (0 = all)", int(g.window or 0), min=0, step=1)
-            c["g_last_step"] = gui.add_checkbox("guide last step", g.last_step)
-            c["g_cost"] = gui.add_dropdown("cost from", COST_KINDS, initial_value=g.cost,
-                                           hint="ee: the gripper's waypoints (paper); carried: also the held object's points")
-            c["g_c_ob"] = gui.add_dropdown("C_ob", C_OB_KINDS, initial_value=g.c_ob,
-                                           hint="once: one obstacle point per inference (paper); "
-                                                "per_waypoint: each waypoint's nearest obstacle point")
-            c["g_compare"] = gui.add_dropdown("right side", ("unguided", "noisy", "clean"), initial_value="unguided",
-                                              hint="what the comparison side runs (same rho and Q*)")
+            self.guidance = guidance_panel.build(gui, state.guidance)
+            c.update({f"g_{name}": handle for name, handle in self.guidance.items()})
+            c["g_compare"] = gui.add_dropdown("right side", ("unguided", "noisy", "clean", "project"),
+                                              initial_value=_compare_name(state.loop.sides[1].guidance),
+                                              hint="what the comparison side runs (same settings otherwise)")
         for key in [k for k in c if k.startswith("g_")]:
             c[key].on_update(self.guard(self._on_guidance))
 
     def guidance_from_controls(self) -> GuidanceParams:
         """The GuidanceParams the guidance controls show (validated by the schema)."""
-        c = self.controls
-        return GuidanceParams(
-            mode=c["g_mode"].value, rho=float(c["g_rho"].value), q_star=float(c["g_q_star"].value),
-            steps=int(c["g_steps"].value), scheduler=c["g_scheduler"].value, grad=c["g_grad"].value,
-            xy_only=bool(c["g_xy_only"].value), clip=float(c["g_clip"].value) or None,
-            window=int(c["g_window"].value) or None, last_step=bool(c["g_last_step"].value),
-            cost=c["g_cost"].value, c_ob=c["g_c_ob"].value)
+        return guidance_panel.read(self.guidance, self.owner.studio.state.guidance)
 
     def _on_guidance(self, event: Any) -> None:
         state = self.owner.studio.state
-        params = self.guidance_from_controls()
-        if params.scheduler == "ddim" and params.steps > 100:
-            raise ValueError("DDIM takes at most 100 steps")
+        try:
+            params = self.guidance_from_controls()
+            if params.scheduler == "ddim" and params.steps > 100:
+                raise ValueError("DDIM takes at most 100 steps")
+        except ValueError:
+            guidance_panel.show(self.guidance, state.guidance)  # the values in use, not a half-typed one
+            raise
         state.set_guidance(params)
         compare = self.controls["g_compare"].value
         state.set_compare_guidance(params.replace(mode="none" if compare == "unguided" else compare))
@@ -326,21 +315,22 @@ class Panels:
         self._stop.set()
 
     def _on_state(self, what: str) -> None:
-        """Show guidance set elsewhere (HTTP API, another control) in every token holder's controls."""
-        if what != "guidance":
+        """Show guidance set elsewhere (HTTP API, another control, a task switch) in every token
+        holder's controls: the numbers on screen are the ones in use."""
+        if what not in ("guidance", "reset"):
             return
         g = self.studio.state.guidance
-        shown = {"g_mode": g.mode, "g_rho": float(g.rho), "g_q_star": float(g.q_star), "g_steps": int(g.steps),
-                 "g_scheduler": g.scheduler, "g_grad": g.grad, "g_xy_only": g.xy_only,
-                 "g_clip": float(g.clip or 0.0), "g_window": int(g.window or 0), "g_last_step": g.last_step,
-                 "g_cost": g.cost, "g_c_ob": g.c_ob}
         with self._lock:
-            panels = [p for p in self.clients.values() if p.authorised]
+            panels = [p for p in self.clients.values() if p.authorised and getattr(p, "guidance", None)]
         for panel in panels:
-            for key, value in shown.items():
-                control = panel.controls.get(key)
-                if control is not None and control.value != value:
-                    control.value = value  # server-side set: the callback's event has no client, so it is ignored
+            guidance_panel.show(panel.guidance, g)
+        if what == "reset" and self._gizmos:  # the obstacles they held may be gone (a task switch)
+            for handle in self._gizmos.values():
+                handle.remove()
+            self._gizmos.clear()
+            for panel in panels:
+                if panel.controls.get("gizmo") is not None:
+                    panel.controls["gizmo"].value = False
 
     # ----- texts -----
     def header_text(self) -> str:

@@ -62,6 +62,10 @@ def _rgb(spec: Any) -> tuple[int, int, int]:
     return int(r * 255), int(g * 255), int(b * 255)
 
 
+def _cm(metres: float) -> str:
+    return "-" if not np.isfinite(metres) else f"{metres * 100:.1f} cm"
+
+
 def _wxyz_from_matrix(m: np.ndarray) -> np.ndarray:
     from scipy.spatial.transform import Rotation
 
@@ -96,6 +100,7 @@ class _SideNodes:
         self._q_star = -1.0
         self.plan_line: Any = None
         self.plan_points: Any = None
+        self.sampled_line: Any = None  # mode project: the plan as sampled, before the correction
         self.trail: Any = None
         self.label = scene.add_label(f"{self.root}/label", label or SIDE_LABELS[index], position=(0.3, 0.0, 0.95),
                                      font_screen_scale=1.25, anchor="bottom-center")
@@ -207,6 +212,32 @@ class _SideNodes:
         self.plan_points = scene.add_point_cloud(f"{self.root}/plan/points", points,
                                                  colors=point_colours, point_size=0.014, point_shape="circle")
 
+    def update_sampled(self, positions: np.ndarray | None) -> None:
+        """Draw (``(Ta, 3)``) or hide (None) the plan as the policy sampled it, dashed grey under the
+        corrected one: what the project mode moved, and by how much."""
+        if positions is None:
+            if self.sampled_line is not None:
+                self.sampled_line.visible = False
+            return
+        seg = np.stack([positions[:-1], positions[1:]], axis=1)[::2].astype(np.float32)  # every other: dashed
+        if self.sampled_line is not None and self.sampled_line.points.shape == seg.shape:
+            self.sampled_line.points, self.sampled_line.visible = seg, True
+            return
+        if self.sampled_line is not None:
+            self.sampled_line.remove()
+        self.sampled_line = self.server.scene.add_line_segments(f"{self.root}/plan/sampled", seg, (120, 120, 120),
+                                                                thickness=2.5, thickness_units="screen")
+
+    def clear_episode(self) -> None:
+        """Remove the last episode's plan, its sampled twin and the trail (a reset or a scene edit;
+        what still holds is drawn again at the next update)."""
+        for attr in ("trail", "plan_line", "plan_points", "sampled_line"):
+            handle = getattr(self, attr)
+            if handle is not None:
+                handle.remove()
+                setattr(self, attr, None)
+        self._last_trail_len = -1
+
     def update_trail(self, trail: np.ndarray) -> None:
         if len(trail) == self._last_trail_len or len(trail) < 2:
             return
@@ -254,6 +285,7 @@ class Scene:
         self._step_wall = 0.1  # measured wall seconds per control step
         self._camera_version = None
         server.on_client_connect(self._on_connect)
+        state.listeners.append(self._on_state)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="studio-scene", daemon=True)
         self._thread.start()
@@ -267,6 +299,11 @@ class Scene:
     def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=5)
+
+    def _on_state(self, what: str) -> None:
+        """A guidance edit shows in the labels at once, paused or not (the next update redraws them)."""
+        if what == "guidance":
+            self._frame_seq = -1
 
     # ----- loop -----
     def _run(self) -> None:
@@ -334,8 +371,10 @@ class Scene:
         if frame.version != self._version:
             for nodes, side in zip(self.sides, frame.sides):
                 nodes.sync_objects(side)
+                nodes.clear_episode()
             self._version = frame.version
             self._frame_seq = -1
+            self._anim_frame = -1
         if frame.seq != self._frame_seq:
             self._new_frame(frame, now)
         self._interpolate_robot(frame, now)
@@ -373,8 +412,16 @@ class Scene:
         """The label over side ``i``: its settings and figures (``inference``: the shown frame's)."""
         side = self.state.loop.sides[i]
         g, f = side.guidance, side.figures
-        setting = "UNGUIDED" if not g.active else f"GUIDED {g.mode} rho={g.rho:.3f} Q*={g.q_star:.2f}"
-        if g.active and g.cost == "carried":
+        if g.projects:
+            setting = f"GUIDED project (beyond the paper) margin={g.margin * 100:.1f} cm"
+            proj = inference.projection[i] if inference is not None and len(inference.projection) > i else None
+            if proj is not None and proj.active:
+                n = inference.executed[i] if inference.executed else inference.n_executed
+                setting += (f"\nplan moved: clearance {_cm(float(np.min(proj.before)))} -> {_cm(float(np.min(proj.after)))}"
+                            f" ({proj.part[int(np.argmin(proj.after))]} nearest), {n} steps run")
+        else:
+            setting = "UNGUIDED" if not g.active else f"GUIDED {g.mode} rho={g.rho:.3f} Q*={g.q_star:.2f}"
+        if g.active and g.cost == "carried" and not g.projects:
             held = inference.held if inference is not None else []
             setting += f" cost: {held[i]} + gripper" if len(held) > i and held[i] else " cost: gripper (nothing held)"
         if g.active and g.c_ob == "per_waypoint":
@@ -415,6 +462,9 @@ class Scene:
             positions = inf.result.actions[i, :, :3] if index >= k else traj[index, i, :, :3]
             n = inf.executed[i] if inf.executed else inf.n_executed
             nodes.update_plan(np.asarray(positions), inf.start, n, sharpness=index / k)
+            proj = inf.projection[i] if len(inf.projection) > i else None
+            moved = index >= k and proj is not None and proj.active and inf.result.sampled is not None
+            nodes.update_sampled(np.asarray(inf.result.sampled[i, :, :3]) if moved else None)
 
     def force_redraw(self) -> None:
         """Redraw everything at the next update (after a display toggle)."""

@@ -29,6 +29,27 @@ from policy import DiffusionPolicyModel, GuidanceParams, InferenceCancelled, Lin
 from studio.closed_loop import ClosedLoop
 
 SIDE_LABELS = ("guided", "unguided")
+# The guided side's mode when a task's scene opens: the one measured best on the blocked-path
+# scenes (docs/results.md; beyond the paper, and named so on screen). The panel switches it.
+GUIDED_MODE = "project"
+# The obstacle each task's default scene shows (evaluation's obstacle for the task).
+SCENE_OBSTACLE = {"pour": "bottle", "brush": "kettle", "tape_to_drawer": "kettle"}
+SCENE_FROM_SEED = 40  # the evaluation's first blocked-path seed
+
+
+def default_scene(task: str) -> tuple[int, list[Any]]:
+    """The scene a task opens on, by a rule: the first listed blocked-path scene from evaluation
+    seed 40 with the task's obstacle (sim/data/blocked), where the unguided policy touches the
+    obstacle and a detour exists; else seed 0 with a box placed by the slide rule."""
+    from sim.blocked_path import listed
+
+    obstacle = SCENE_OBSTACLE.get(task)
+    if obstacle is not None:
+        scenes = listed(task, obstacle)
+        for seed in sorted(s for s in scenes if s >= SCENE_FROM_SEED):
+            if scenes[seed].accepted:
+                return seed, [scenes[seed].request()]
+    return 0, ["box"]
 SPEEDS = {"real time": 1.0, "slow motion (1/4)": 0.25, "as fast as possible": 0.0}
 
 
@@ -136,7 +157,7 @@ class StudioState:
     """
 
     def __init__(self, task: str, *, env_factory: Callable[[str], Any], policy_config: PolicyConfig | None = None,
-                 seed: int = 0, obstacles: tuple[str, ...] = ("box",), shipped: bool = True) -> None:
+                 seed: int | None = None, obstacles: tuple[Any, ...] | None = None, shipped: bool = True) -> None:
         self.lock = threading.RLock()
         # Guidance edits take this lock, never the stepping one: they replace each side's
         # GuidanceParams, which the loop reads once at the start of an inference.
@@ -146,8 +167,9 @@ class StudioState:
         self.env_factory = env_factory
         self.policy_config = policy_config
         self.shipped = shipped
-        self.seed = seed
-        self.obstacles: list[Any] = list(obstacles)
+        scene_seed, scene_obstacles = default_scene(task) if shipped else (0, ["box"])
+        self.seed = scene_seed if seed is None else seed
+        self.obstacles: list[Any] = list(scene_obstacles if obstacles is None else obstacles)
         self.plan: dict[str, Any] | None = None
         self.instruction: str = ""
         self.mode = "Deploy"  # or "Collect" (teleop)
@@ -165,7 +187,8 @@ class StudioState:
         envs = [self.env_factory(task) for _ in SIDE_LABELS]
         envs[0].reset(self.seed)
         model, source = task_model(task, envs[0].robot.state().vector, config=self.policy_config, shipped=self.shipped)
-        default = model.config.guidance if model.config.guidance.mode != "none" else GuidanceParams()
+        default = (model.config.guidance if model.config.guidance.mode != "none" else GuidanceParams()).replace(
+            mode=GUIDED_MODE)
         self.source = source
         self.loop = ClosedLoop(model, envs, guidance=[default, default.replace(mode="none")], seed=self.seed)
         self.loop.cancel = self.cancel.is_set
@@ -284,9 +307,12 @@ class StudioState:
         self.reset()
 
     def set_task(self, task: str) -> None:
-        """Switch both sides (and the policy) to ``task``."""
+        """Switch both sides (and the policy) to ``task``, on that task's default scene
+        (:func:`default_scene`; nothing of the last task's scene is kept)."""
         with self.lock:
             self.plan = None
+            if self.shipped:
+                self.seed, self.obstacles = default_scene(task)
             self._build(task)
         self.notify("reset")
 
