@@ -129,10 +129,6 @@ def rot_y(angle: float) -> np.ndarray:
     return trimesh.transformations.rotation_matrix(angle, [0, 1, 0])[:3, :3]
 
 
-def rot_z(angle: float) -> np.ndarray:
-    return trimesh.transformations.rotation_matrix(angle, [0, 0, 1])[:3, :3]
-
-
 def box_part(extents, transform: np.ndarray) -> tuple[trimesh.Trimesh, Primitive]:
     """A box as a visual mesh and as a collision primitive (same pose)."""
     ext = np.asarray(extents, dtype=float)

@@ -103,15 +103,6 @@ class Camera:
             "near": self.near, "far": self.far,
         }
 
-    @classmethod
-    def from_calibration(cls, c: dict) -> "Camera":
-        return cls(
-            name=c["name"],
-            intrinsics=Intrinsics(c["width"], c["height"], c["fx"], c["fy"], c["cx"], c["cy"]),
-            world_T_camera=np.asarray(c["world_T_camera"], dtype=np.float64),
-            near=c.get("near", 0.05), far=c.get("far", 3.0),
-        )
-
     # pybullet matrices ----------------------------------------------------------------
 
     def _gl_view(self) -> list[float]:

@@ -31,7 +31,7 @@ from sim.experts import ExpertStyle, expert_style, style_rng
 from sim.experts import detour as detour_waypoints
 from sim.perception import farthest_point_sample, scene_points, segment_points
 from sim.robot import HAND_LINK, WORKSPACE_HIGH, WORKSPACE_LOW, Panda
-from sim.rotations import quat_to_matrix, rot6d_to_quat
+from sim.rotations import rot6d_to_quat
 from sim.follower import WaypointFollower
 from sim.tasks.base import Task
 from sim.types import ACTION_DIM, COLLISION_PARTS, Observation, StepInfo
@@ -558,16 +558,6 @@ class Env:
         if self.scene_cloud_enabled:
             obs.scene_points = scene_points(depth, seg, camera.backproject, self.n_scene_points)
         return obs
-
-    def obstacle_cloud_privileged(self, n: int = 512) -> np.ndarray:
-        """Obstacle surface points from the meshes (no camera): for tests and the studio."""
-        clouds = []
-        for name in self.names_by_role("obstacle"):
-            pos, quat = self.object_pose(name)
-            mesh = lib.object_mesh(self._get(name).spec)
-            pts = np.asarray(mesh.sample(n, seed=0) if "seed" in mesh.sample.__code__.co_varnames else mesh.sample(n))
-            clouds.append(pts @ quat_to_matrix(quat).T + pos)
-        return np.concatenate(clouds).astype(np.float32) if clouds else np.zeros((0, 3), np.float32)
 
     # Raw state (replay and re-rendering) --------------------------------------------------------
 

@@ -272,6 +272,3 @@ class Panda:
             joint_positions=self.joint_positions(),
             joint_velocities=self.joint_velocities(),
         )
-
-    def link_ids(self) -> list[int]:
-        return list(range(-1, p.getNumJoints(self.body, physicsClientId=self.cid)))

@@ -40,6 +40,3 @@ def rot6d_to_quat(rot6d: np.ndarray) -> np.ndarray:
 def quat_to_matrix(quat_xyzw: np.ndarray) -> np.ndarray:
     return Rotation.from_quat(quat_xyzw).as_matrix()
 
-
-def matrix_to_quat(matrix: np.ndarray) -> np.ndarray:
-    return Rotation.from_matrix(matrix).as_quat()

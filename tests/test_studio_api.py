@@ -405,3 +405,37 @@ def test_a_405_names_every_method_of_the_path(http) -> None:
     assert r.status_code == 405 and set(r.headers["allow"].split(", ")) >= {"GET", "PUT"}, r.headers
     assert "PUT" in r.json()["detail"]
     assert http.get("/api/no-such-route").status_code == 404  # other errors keep FastAPI's JSON
+
+
+def test_the_data_folder_is_never_the_current_folder(tmp_path, monkeypatch) -> None:
+    from studio.data_dir import data_dir
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("LAN_O3DP_DATA", raising=False)
+    monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path / "xdg"))
+    assert data_dir() == (tmp_path / "xdg" / "lan-o3dp").resolve()
+    monkeypatch.setenv("LAN_O3DP_DATA", str(tmp_path / "env"))
+    assert data_dir() == (tmp_path / "env").resolve()
+    assert data_dir(tmp_path / "flag") == (tmp_path / "flag").resolve()
+
+
+def test_a_studio_started_in_any_folder_writes_nothing_there(tmp_path, monkeypatch) -> None:
+    cwd, data = tmp_path / "cwd", tmp_path / "data"
+    cwd.mkdir()
+    monkeypatch.chdir(cwd)
+    s = Studio("pour", port=free_port(), api_port=free_port(), token=TOKEN, teleop=True, policy_config=TINY, shipped=False,
+               env_factory=default_env_factory(n_points=64, image_size=(64, 64)), scene_hz=20, quiet=True, data=data)
+    try:
+        assert s.teleop is not None
+        teleop = s.teleop
+        teleop.record("start")
+        assert _wait(lambda: len(teleop._recorder or []) >= 2, 30), "the teleop loop recorded nothing"
+        assert teleop.record("save").status == "saved"
+        s.scene.start_recording()
+        time.sleep(0.3)
+        s.scene.stop_recording(s.data / "recordings")
+        assert (data / "demos" / "pour.zarr").is_dir(), "the teleop episode was not saved under the data folder"
+        assert list((data / "recordings").glob("*.viser"))
+        assert list(cwd.iterdir()) == [], f"the studio wrote into the folder it was started in: {list(cwd.iterdir())}"
+    finally:
+        s.close()

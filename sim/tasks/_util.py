@@ -47,11 +47,6 @@ def rotate_xy(v: np.ndarray, yaw: float) -> np.ndarray:
     return np.array([c * v[0] - s * v[1], s * v[0] + c * v[1]])
 
 
-def local_to_world(env: "Workcell", name: str, local: np.ndarray) -> np.ndarray:
-    pos, quat = env.object_pose(name)
-    return pos + Rotation.from_quat(quat).apply(np.asarray(local, float))
-
-
 def spread_positions(rng: np.random.Generator, n: int, low, high, min_dist: float, tries: int = 500) -> list[np.ndarray]:
     """``n`` xy positions in the box, pairwise at least ``min_dist`` apart."""
     out: list[np.ndarray] = []

@@ -37,7 +37,7 @@ def _studio(args: argparse.Namespace) -> int:
     weak = weak_token_reason(token, args.host, LOCALHOSTS)
     if weak:
         raise CliError(weak)
-    studio = Studio(args.task, host=args.host, port=args.port, api_port=args.api_port, token=token)
+    studio = Studio(args.task, host=args.host, port=args.port, api_port=args.api_port, token=token, data=args.data)
     print(studio.banner(), flush=True)
     studio.serve_forever()
     return 0
@@ -153,6 +153,8 @@ def register(commands: Any, bench: Any) -> None:
     p.add_argument("--port", type=int, default=8080, help="viser port (default 8080)")
     p.add_argument("--api-port", type=int, default=8000, help="HTTP API port (default 8000)")
     p.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1; others print a warning)")
+    p.add_argument("--data", default=None, help="folder for demos, recordings and training runs (default "
+                                                "$LAN_O3DP_DATA, else ~/.local/share/lan-o3dp; never the current folder)")
     p.set_defaults(handler=_studio)
 
     b = bench.add_parser("studio", help="scene updates per second received by a headless Chromium page")

@@ -53,7 +53,7 @@ from studio.teleop.messages import (
 )
 
 DEFAULT_TARGET_EPISODES = 40  # demonstrations per task in the paper
-DEFAULT_STORE = "runs/demos/{task}.zarr"  # not demos/: that is the Python package
+STORE_NAME = "demos/{task}.zarr"  # under the data folder (studio/data_dir.py), never the current folder
 
 StateListener = Callable[[dict[str, Any]], None]
 
@@ -97,7 +97,8 @@ class TeleopController:
 
     Args:
         task: task name of ``sim.tasks``.
-        store_path: the demonstration store; ``{task}`` is replaced by the task name.
+        store_path: the demonstration store; ``{task}`` is replaced by the task name (default:
+            ``<data folder>/demos/{task}.zarr``, see :mod:`studio.data_dir`).
         seed: first scene seed; a save moves on to the next seed, a discard restores the scene.
         target_episodes: episodes per task the operator aims for (shown with the counter).
         limits: speed limits, deadzone, watchdog, leash and control lease.
@@ -112,7 +113,7 @@ class TeleopController:
         self,
         task: str = "pour",
         *,
-        store_path: str | Path = DEFAULT_STORE,
+        store_path: str | Path | None = None,
         seed: int = 0,
         target_episodes: int = DEFAULT_TARGET_EPISODES,
         limits: TeleopLimits = TeleopLimits(),
@@ -128,6 +129,10 @@ class TeleopController:
         self.limits = limits
         self.target_episodes = target_episodes
         self.max_episode_steps = max_episode_steps
+        if store_path is None:
+            from studio.data_dir import data_dir
+
+            store_path = data_dir() / STORE_NAME
         self._store_template = str(store_path)
         self._env_options = dict(camera=camera, n_points=n_points, scene_cloud=scene_cloud)
         self._durable = durable

@@ -21,7 +21,6 @@ from typing import Any, Callable
 
 from studio.web.api import create_api, install_log_redaction, make_check_token, make_token, weak_token_reason
 
-DEMOS_ROOT = Path("runs/demos")
 LOCALHOSTS = ("127.0.0.1", "localhost", "::1")
 # The largest WebSocket frame viser accepts from a browser. viser 1.1 hard-codes 50 MB (for
 # client.get_render, which the studio never calls), so a viewer typing 40 MB into the token
@@ -107,7 +106,7 @@ class Studio:
         shipped: bool = True,
         teleop: bool = True,
         scene_hz: float = 30.0,
-        demos_root: Path = DEMOS_ROOT,
+        data: str | Path | None = None,
         quiet: bool = False,
     ) -> None:
         import viser
@@ -123,7 +122,10 @@ class Studio:
         if weak:
             raise ValueError(weak)
         self.check_token = make_check_token(self.token)
-        self.demos_root = Path(demos_root)
+        from studio.data_dir import data_dir
+
+        self.data = data_dir(data)  # demos, recordings and training runs go here, never into the cwd
+        self.demos_root = self.data / "demos"
         self.state = StudioState(task, env_factory=env_factory or default_env_factory(), policy_config=policy_config,
                                  shipped=shipped)
         self.runner = Runner(self.state)
@@ -162,7 +164,7 @@ class Studio:
         try:
             from studio.teleop.controller import TeleopController
 
-            return TeleopController(task).start()
+            return TeleopController(task, store_path=self.demos_root / "{task}.zarr").start()
         except Exception as exc:  # teleop is optional: the studio runs without it
             print(f"teleop unavailable: {type(exc).__name__}: {exc}", file=sys.stderr)
             return None

@@ -14,11 +14,7 @@ scrubber), training from the collected demonstrations, and recording to ``.viser
 
 from __future__ import annotations
 
-import subprocess
-import sys
 import threading
-import time
-from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
@@ -26,10 +22,9 @@ import numpy as np
 from policy import GuidanceParams
 from studio.closed_loop import collisions_text
 from studio.web import guidance_panel
+from studio.web.training import TrainingJob
 from studio.web.state import SIDE_LABELS, SPEEDS
 
-RECORDINGS = Path("runs/recordings")
-TRAIN_RUNS = Path("runs/studio_train")
 OBSTACLE_CATEGORIES = ("box", "kettle", "mug", "bottle", "can", "cup", "block", "laptop")
 
 
@@ -271,7 +266,7 @@ class _ClientPanel:
             self.controls["record"].label = "Stop and save recording"
             self.controls["record_status"].content = "recording..."
         else:
-            paths = scene.stop_recording(RECORDINGS)
+            paths = scene.stop_recording(self.owner.studio.data / "recordings")
             self.controls["record"].label = "Start recording"
             self.controls["record_status"].content = "saved " + ", ".join(f"`{p}`" for p in paths)
 
@@ -292,7 +287,7 @@ class Panels:
         self.server, self.studio = server, studio
         self.clients: dict[int, _ClientPanel] = {}
         self._gizmos: dict[str, Any] = {}
-        self._train: dict[str, Any] = {}
+        self.training = TrainingJob(studio.data / "train")
         self._lock = threading.Lock()
         server.on_client_connect(self._connect)
         server.on_client_disconnect(self._disconnect)
@@ -366,10 +361,9 @@ class Panels:
         return "\n".join(lines)
 
     def train_text(self) -> str:
-        job = self._train
-        if not job:
-            return f"demos of this task go to `runs/demos/{self.studio.state.task}.zarr`"
-        return job.get("status", "")
+        if not self.training.status:
+            return f"demos of this task go to `{self.studio.demos_root / (self.studio.state.task + '.zarr')}`"
+        return self.training.status
 
     # ----- plots -----
     def plot_data(self) -> tuple[tuple, tuple]:
@@ -438,40 +432,17 @@ class Panels:
     # ----- training -----
     def start_training(self, epochs: int) -> None:
         """``lan-o3dp train`` on this task's collected demos, in the background; loads the result."""
-        if self._train.get("proc") is not None and self._train["proc"].poll() is None:
-            raise RuntimeError("a training job is already running")
         task = self.studio.state.task
-        demos = self.studio.demos_root / f"{task}.zarr"
-        if not demos.exists():
-            raise FileNotFoundError(f"no demonstrations for {task} at {demos}: collect some first (Mode: Collect)")
-        out = TRAIN_RUNS / f"{task}-{time.strftime('%Y%m%d-%H%M%S')}"
-        out.parent.mkdir(parents=True, exist_ok=True)
-        log = open(out.parent / f"{out.name}.log", "w")
-        proc = subprocess.Popen([sys.executable, "-m", "studio", "train", "--task", task, "--demos", str(demos),
-                                 "--out", str(out), "--epochs", str(epochs), "--no-progress"],
-                                stdout=log, stderr=subprocess.STDOUT)
-        self._train = {"proc": proc, "out": out, "epochs": epochs, "status": f"training {task}: starting"}
+        self.training.start(task, self.studio.demos_root / f"{task}.zarr", epochs)
 
     def _poll_training(self) -> None:
-        job = self._train
-        proc = job.get("proc")
-        if proc is None:
+        checkpoint = self.training.poll()
+        if checkpoint is None:
             return
-        log = job["out"] / "log.jsonl"
-        done_epochs = len(log.read_text().splitlines()) if log.exists() else 0
-        code = proc.poll()
-        if code is None:
-            job["status"] = f"training: epoch {done_epochs}/{job['epochs']}"
-            return
-        job["proc"] = None
-        if code != 0:
-            job["status"] = f"training failed (exit {code}); see `{job['out'].parent / (job['out'].name + '.log')}`"
-            return
-        checkpoint = job["out"] / "checkpoint"
         self.studio.runner.pause()
         try:
             self.studio.state.load_checkpoint(checkpoint)
         except ValueError as exc:  # a checkpoint the studio's envs cannot feed: keep the running policy
-            job["status"] = f"trained `{checkpoint}` but could not load it: {exc}"
+            self.training.loaded(checkpoint, exc)
             return
-        job["status"] = f"trained and loaded `{checkpoint}`"
+        self.training.loaded(checkpoint)

@@ -500,12 +500,6 @@ class Scene:
         html_path.write_text(embed_html(data))
         return [viser_path, html_path]
 
-    @property
-    def animation_step(self) -> int:
-        """The denoising step on screen (K = the final plan)."""
-        return self._anim_frame
-
-
 def embed_html(recording: bytes) -> str:
     """A standalone HTML page that plays a ``.viser`` recording (viser's client, data inline)."""
     import viser
