@@ -10,7 +10,7 @@ and only inside collection and replay.
 from demos.collect import CollectReport, collect
 from demos.recording import EpisodeRecorder, episode_record
 from demos.replay import ReplayReport, replay
-from demos.store import DemoStore, Episode, StoreError, StoreLockedError
+from demos.store import DemoStore, Episode, StoreError, StoreLockedError, read_episodes
 
 __all__ = [
     "CollectReport",
@@ -22,5 +22,6 @@ __all__ = [
     "StoreLockedError",
     "collect",
     "episode_record",
+    "read_episodes",
     "replay",
 ]

@@ -655,3 +655,23 @@ def _validate(path: Path, root: zarr.Group) -> tuple[np.ndarray, list[dict[str, 
         if not isinstance(record, dict) or record.get("length") != int(length):
             raise StoreError(path, f"damaged store: episode {i}'s record does not match its {int(length)} steps")
     return ends, list(records)
+
+
+def read_episodes(path: str | Path, task: str, visual: str) -> tuple[list[dict[str, Any]], list[int], dict[str, Any]]:
+    """The store's episodes of ``task`` as arrays (``visual``, state, action) for training or a probe;
+    also their indices in the store and the store's info.
+
+    Raises:
+        StoreError: no such store, no episode of ``task``, or ``visual`` is not stored; the
+            message says what the store holds.
+    """
+    with DemoStore.open(path) as store:
+        info = store.info()
+        if visual not in info["keys"]:
+            hint = " (collect without --no-scene-cloud)" if visual == "scene_point_cloud" else ""
+            raise StoreError(f"{store.path} has no data/{visual}{hint}; it has {sorted(info['keys'])}")
+        indices = [i for i, r in enumerate(store.records()) if r.get("task") == task]
+        if not indices:
+            raise StoreError(f"{store.path} holds no episode of task {task!r}; it holds {info['tasks'] or 'no episodes'}")
+        episodes = [store.episode(i, keys=[visual, STATE, ACTION]).data for i in indices]
+    return episodes, indices, info

@@ -27,12 +27,12 @@ def main() -> None:
 
     from policy import GuidanceParams, load_model
     from sim.rotations import rot6d_to_matrix
-    from studio.cli.train import read_episodes
+    from demos import read_episodes
 
     torch.set_num_threads(1)
     model = load_model(args.checkpoint)
     cfg = model.config
-    episodes, _, _ = read_episodes(args.demos or f"runs/demos/{cfg.task}.zarr", cfg.task, "points")
+    episodes, _, _ = read_episodes(args.demos or f"runs/demos/{cfg.task}.zarr", cfg.task, "point_cloud")
 
     def angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         r1, r2 = (np.stack([rot6d_to_matrix(x) for x in v]) for v in (a, b))

@@ -17,22 +17,28 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-RESULTS = Path(__file__).resolve().parents[1] / "docs" / "results"
+RESULTS = Path(__file__).resolve().parents[1] / "docs" / "results"  # the default documents folder
 MODES = ("none", "noisy", "clean")
 TASKS = ("pour", "bottle_upright", "brush", "tape_to_drawer")
 OBSTACLES = ("bottle", "box", "kettle", "phone", "laptop")
 
 
-PLOTS = True  # --no-plots: tables only
+# Where the documents are read from and whether plots are drawn (set by configure()).
+WHERE = {"results": RESULTS, "plots": True}
+
+
+def configure(results: Path, plots: bool) -> None:
+    """Read documents from ``results`` (and write plots there when ``plots``)."""
+    WHERE.update(results=Path(results).resolve(), plots=bool(plots))
 
 
 def save(fig, name: str) -> None:
-    if PLOTS:
-        fig.savefig(RESULTS / name, dpi=110)
+    if WHERE["plots"]:
+        fig.savefig(WHERE["results"] / name, dpi=110)
 
 
 def load(name: str) -> dict | None:
-    path = RESULTS / f"{name}.json"
+    path = WHERE["results"] / f"{name}.json"
     return json.loads(path.read_text()) if path.exists() else None
 
 
@@ -46,14 +52,16 @@ REPRESENTATIONS = (("object-centric cloud", "MLP+residual, 256 pts", "{}_success
                    ("RGB (DP)", "ResNet-18, 84x84 crop 76", "{}_rgb_success"))
 
 
-def training_times() -> None:
+def training_times() -> str:
     """Experiment 1's runs: epochs and wall-clock minutes of each observation type's run per task."""
+    out: list[str] = []
     runs = (("object-centric", "train_{}_sample"), ("scene cloud (DP3)", "train_{}_scene"), ("RGB (DP), 84x84", "train_{}_rgb"))
-    print("| task | epochs | " + " | ".join(f"{label}: minutes" for label, _ in runs) + " |\n|---|---|" + "---|" * len(runs))
+    out.append("| task | epochs | " + " | ".join(f"{label}: minutes" for label, _ in runs) + " |\n|---|---|" + "---|" * len(runs))
     for task in TASKS:
         docs = [load(pattern.format(task)) for _, pattern in runs]
         epochs = next((str(d["epochs"]) for d in docs if d), "-")
-        print(f"| {task} | {epochs} | " + " | ".join(f"{d['seconds'] / 60:.0f}" if d else "not run" for d in docs) + " |")
+        out.append(f"| {task} | {epochs} | " + " | ".join(f"{d['seconds'] / 60:.0f}" if d else "not run" for d in docs) + " |")
+    return "\n".join(out)
 
 
 def grouped_bars(groups: list[str], series: dict[str, list[float]], title: str, plot: str,
@@ -76,9 +84,10 @@ def grouped_bars(groups: list[str], series: dict[str, list[float]], title: str, 
     plt.close(fig)
 
 
-def success_table() -> None:
+def success_table() -> str:
+    out: list[str] = []
     head = " | ".join(f"{obs}: {enc}" for obs, enc, _ in REPRESENTATIONS)
-    print(f"| task | episodes | {head} |\n|---|---|" + "---|" * len(REPRESENTATIONS))
+    out.append(f"| task | episodes | {head} |\n|---|---|" + "---|" * len(REPRESENTATIONS))
     rates: dict[str, list[float]] = {obs: [] for obs, _, _ in REPRESENTATIONS}
     for task in TASKS:
         cells, episodes = [], "-"
@@ -88,14 +97,15 @@ def success_table() -> None:
                 episodes = str(doc["episodes"])
                 rates[obs].append(doc["success_rate"])
             cells.append(pct(doc["success_rate"]) if doc else "not run")
-        print(f"| {task} | {episodes} | " + " | ".join(cells) + " |")
-    print("| **mean** | | " + " | ".join(
+        out.append(f"| {task} | {episodes} | " + " | ".join(cells) + " |")
+    out.append("| **mean** | | " + " | ".join(
         (f"**{pct(sum(r) / len(r))}**" + ("" if len(r) == len(TASKS) else f" ({len(r)} of {len(TASKS)} tasks)")) if r else "-"
         for r in rates.values()) + " |")
     measured = {obs: [(load(p.format(t)) or {}).get("success_rate", float("nan")) for t in TASKS]  # no bar: not run
                 for obs, _, p in REPRESENTATIONS if rates[obs]}
     if len(measured) > 1:
         grouped_bars(list(TASKS), measured, "observation type, same U-Net and budget", "representation.png")
+    return "\n".join(out)
 
 
 # Experiment 2 at one budget per task (each task's shipped epochs, lr 3e-4, seed 0; each row
@@ -109,11 +119,12 @@ MATCHED = (("MLP+residual", "sample", {t: (f"{t}_success", f"train_{t}_sample") 
 MATCHED_TASKS = ("pour", "brush")
 
 
-def matched_table() -> None:
+def matched_table() -> str:
+    out: list[str] = []
     if not load("pour80_success"):  # only the second round has the matched runs
-        print("Not run in this round.")
-        return
-    print("| encoder | prediction | " + " | ".join(f"{t}: success | {t}: training (s), final loss" for t in MATCHED_TASKS)
+        out.append("Not run in this round.")
+        return "\n".join(out)
+    out.append("| encoder | prediction | " + " | ".join(f"{t}: success | {t}: training (s), final loss" for t in MATCHED_TASKS)
           + " | mean |\n|---|---|" + "---|---|" * len(MATCHED_TASKS) + "---|")
     bars = []
     for enc, pred, docs in MATCHED:
@@ -126,34 +137,37 @@ def matched_table() -> None:
             if doc:
                 rates.append(doc["success_rate"])
         mean = pct(sum(rates) / len(rates)) if len(rates) == len(MATCHED_TASKS) else "-"
-        print(f"| {enc} | {pred} | " + " | ".join(cells) + f" | **{mean}** |")
+        out.append(f"| {enc} | {pred} | " + " | ".join(cells) + f" | **{mean}** |")
         bars.append((f"{enc}, {pred}", [(load(docs[t][0]) or {}).get("success_rate") for t in MATCHED_TASKS]))
     grouped_bars([label.replace(", ", "\n") for label, _ in bars],
                  {t: [v[j] or 0.0 for _, v in bars] for j, t in enumerate(MATCHED_TASKS)},
                  "encoder and prediction type at one budget per task", "matched.png")
+    return "\n".join(out)
 
 
-def generalisation_table() -> None:
+def generalisation_table() -> str:
+    out: list[str] = []
     rows = [("front camera (training view)", "success"), ("camera front_left", "success_camera_front_left"),
             ("camera front_right", "success_camera_front_right"), ("clutter (4 distractors)", "success_clutter"),
             ("similar (2 look-alikes)", "success_similar"), ("instance (other geometry)", "success_instance")]
     runs = (("object-centric", "pour"), ("scene cloud (DP3)", "pour_scene"), ("RGB (DP)", "pour_rgb"))
-    print("| pour, condition | episodes | " + " | ".join(label for label, _ in runs) + " |\n|---|---|" + "---|" * len(runs))
+    out.append("| pour, condition | episodes | " + " | ".join(label for label, _ in runs) + " |\n|---|---|" + "---|" * len(runs))
     changed: list[list[float]] = [[] for _ in runs]
     for i, (label, name) in enumerate(rows):
         docs = [load(f"{run}_{name}") if run else None for _, run in runs]
         episodes = next((str(d["episodes"]) for d in docs if d), "-")
-        print(f"| {label} | {episodes} | " + " | ".join(pct(d["success_rate"]) if d else "not run" for d in docs) + " |")
+        out.append(f"| {label} | {episodes} | " + " | ".join(pct(d["success_rate"]) if d else "not run" for d in docs) + " |")
         for j, d in enumerate(docs):
             if d and i > 0:
                 changed[j].append(d["success_rate"])
-    print(f"| **mean of the {len(rows) - 1} changed conditions** | | " + " | ".join(
+    out.append(f"| **mean of the {len(rows) - 1} changed conditions** | | " + " | ".join(
         f"**{pct(sum(c) / len(c))}**" if len(c) == len(rows) - 1 else "-" for c in changed) + " |")
     series = {label: [(load(f"{run}_{name}") or {}).get("success_rate", float("nan")) for _, name in rows]
               for (label, run), c in zip(runs, changed) if c}
     grouped_bars([label.replace(" (", "\n(").replace("camera ", "camera\n") for label, _ in rows], series,
                  "pour: training view and five changed conditions", "generalisation.png",
                  ylabel="success (20 / 10 episodes)")
+    return "\n".join(out)
 
 
 def avoidance_rows(prefix: str = "", suffix: str = "", tasks=("pour", "brush", "tape_to_drawer")) -> list[tuple[str, str, dict]]:
@@ -166,8 +180,9 @@ def avoidance_rows(prefix: str = "", suffix: str = "", tasks=("pour", "brush", "
     return rows
 
 
-def avoidance_table(rows: list[tuple[str, str, dict]], plot: str, title: str) -> None:
-    print("| task | obstacle | mode | rho (m) | Q* (m) | success | collision-free | success and collision-free |\n"
+def avoidance_table(rows: list[tuple[str, str, dict]], plot: str, title: str) -> str:
+    out: list[str] = []
+    out.append("| task | obstacle | mode | rho (m) | Q* (m) | success | collision-free | success and collision-free |\n"
           "|---|---|---|---|---|---|---|---|")
     for task, o, by_mode in rows:
         for m in MODES:
@@ -175,13 +190,13 @@ def avoidance_table(rows: list[tuple[str, str, dict]], plot: str, title: str) ->
             if r:
                 rho = "" if m == "none" else f"{r['guidance']['rho']:g}"
                 q = "" if m == "none" else f"{r['guidance']['q_star']:g}"
-                print(f"| {task} | {o} | {m} | {rho} | {q} | {pct(r['success'])} | {pct(r['collision_free'])} | "
+                out.append(f"| {task} | {o} | {m} | {rho} | {q} | {pct(r['success'])} | {pct(r['collision_free'])} | "
                       f"**{pct(r['success_and_collision_free'])}** |")
     if not rows:
-        return
+        return "\n".join(out)
     for key in ("collision_free", "success_and_collision_free"):
         means = {m: sum(b[m][key] for _, _, b in rows if m in b) / len(rows) for m in MODES}
-        print(f"| mean over {len(rows)} settings | | | | | | {key.replace('_', ' ')} | "
+        out.append(f"| mean over {len(rows)} settings | | | | | | {key.replace('_', ' ')} | "
               + ", ".join(f"{m} {pct(means[m])}" for m in MODES) + " |")
     fig, axs = plt.subplots(1, 2, figsize=(max(8, 2.0 * len(rows)), 3.4), sharey=True)
     width = 0.27
@@ -196,11 +211,13 @@ def avoidance_table(rows: list[tuple[str, str, dict]], plot: str, title: str) ->
     fig.tight_layout()
     save(fig, plot)
     plt.close(fig)
+    return "\n".join(out)
 
 
-def parts_table(prefix: str = "") -> None:
+def parts_table(prefix: str = "") -> str:
     """Which part of the robot touched the obstacle: control steps with a contact, summed over
     each setting's episodes (a step may count for two parts), per mode."""
+    out: list[str] = []
     rows = []
     for task in ("pour", "brush", "tape_to_drawer"):
         for o in OBSTACLES:
@@ -208,10 +225,10 @@ def parts_table(prefix: str = "") -> None:
             if doc and all("collision_parts" in r for ep in doc["per_episode"] for r in ep):
                 rows.append((task, o, doc))
     if not rows:
-        print("Not recorded in these documents (evaluations before collision parts were recorded).")
-        return
+        out.append("Not recorded in these documents (evaluations before collision parts were recorded).")
+        return "\n".join(out)
     parts_of = list(rows[0][2]["per_episode"][0][0]["collision_parts"])  # sim.COLLISION_PARTS, as recorded
-    print("| task | obstacle | mode | steps in contact | " + " | ".join(parts_of) + " |\n|---|---|---|---|"
+    out.append("| task | obstacle | mode | steps in contact | " + " | ".join(parts_of) + " |\n|---|---|---|---|"
           + "---|" * len(parts_of))
     for task, o, doc in rows:
         for m in MODES:
@@ -219,10 +236,12 @@ def parts_table(prefix: str = "") -> None:
             if not eps:
                 continue
             parts = [sum(r["collision_parts"].get(k, 0) for r in eps) for k in parts_of]
-            print(f"| {task} | {o} | {m} | {sum(r['collision_steps'] for r in eps)} | " + " | ".join(map(str, parts)) + " |")
+            out.append(f"| {task} | {o} | {m} | {sum(r['collision_steps'] for r in eps)} | " + " | ".join(map(str, parts)) + " |")
+    return "\n".join(out)
 
 
-def rho_sweep() -> None:
+def rho_sweep() -> str:
+    out: list[str] = []
     fig, ax = plt.subplots(figsize=(8, 3.6))
     found = False
     curves: dict[str, dict[float, float]] = {}  # one line per task, mode and Q*, over every grid run
@@ -238,10 +257,10 @@ def rho_sweep() -> None:
         cost = doc["guidance"].get("cost", "ee")
         per_wp = doc["guidance"].get("c_ob", "once") == "per_waypoint"
         task = doc["task"]
-        print(f"\n`{name}`: {task}, Q* = {q:g} m, cost {cost}" + (", C_ob per waypoint" if per_wp else "") + f", calibration seeds {doc['seeds'][0]}..{doc['seeds'][-1]}, "
+        out.append(f"\n`{name}`: {task}, Q* = {q:g} m, cost {cost}" + (", C_ob per waypoint" if per_wp else "") + f", calibration seeds {doc['seeds'][0]}..{doc['seeds'][-1]}, "
               f"obstacles {', '.join(doc['obstacles'])}; best rho {doc['rho']}. Cells: success and collision-free"
               + (" (success / collision-free)" if "rates" in doc else "") + "\n")
-        print("| rho (m) | " + " | ".join(m for m in doc["rho"]) + " |\n|---|" + "---|" * len(doc["rho"]))
+        out.append("| rho (m) | " + " | ".join(m for m in doc["rho"]) + " |\n|---|" + "---|" * len(doc["rho"]))
         for r in doc["grid"]:
             cells = []
             for m in doc["rho"]:
@@ -250,7 +269,7 @@ def rho_sweep() -> None:
                 if "rates" in doc:
                     cell += f" ({pct(doc['rates'][key]['success'])} / {pct(doc['rates'][key]['collision_free'])})"
                 cells.append(cell)
-            print(f"| {r:g} | " + " | ".join(cells) + " |")
+            out.append(f"| {r:g} | " + " | ".join(cells) + " |")
         for m in doc["rho"]:
             if "rates" in doc:
                 variant = ", carried" if cost == "carried" else (", per waypoint" if per_wp else "")
@@ -271,11 +290,13 @@ def rho_sweep() -> None:
         fig.tight_layout()
         save(fig, "rho_sweep.png")
     plt.close(fig)
+    return "\n".join(out)
 
 
-def q_sweep() -> None:
+def q_sweep() -> str:
     """Rates against Q* at each task's one rho: run.py's q_sweep group and the calibrations at
     0.10 m (and pour's at 0.20 m), whose grids hold that rho."""
+    out: list[str] = []
     from run import q_sweep_names  # the group's document names
 
     rows: dict[tuple[str, str, float], dict[float, dict]] = {}  # (task, mode, rho) -> Q* -> rates
@@ -294,15 +315,15 @@ def q_sweep() -> None:
                 rows.setdefault((task, m, rho), {})[guidance.get("q_star", 0.1)] = {
                     **doc["rates"][key], "success_and_collision_free": doc["score"][key]}
     if not rows:
-        print("Not run (`python experiments/run.py q_sweep`).")
-        return
+        out.append("Not run (`python experiments/run.py q_sweep`).")
+        return "\n".join(out)
     qs = sorted({q for v in rows.values() for q in v})
-    print("Cells: success and collision-free (success / collision-free), calibration seeds 500-503.\n")
-    print("| task | mode | rho (m) | " + " | ".join(f"Q* = {q:g} m" for q in qs) + " |\n|---|---|---|" + "---|" * len(qs))
+    out.append("Cells: success and collision-free (success / collision-free), calibration seeds 500-503.\n")
+    out.append("| task | mode | rho (m) | " + " | ".join(f"Q* = {q:g} m" for q in qs) + " |\n|---|---|---|" + "---|" * len(qs))
     for (task, m, rho), v in rows.items():
         cells = [f"{pct(v[q]['success_and_collision_free'])} ({pct(v[q]['success'])} / {pct(v[q]['collision_free'])})"
                  if q in v else "-" for q in qs]
-        print(f"| {task} | {m} | {rho:g} | " + " | ".join(cells) + " |")
+        out.append(f"| {task} | {m} | {rho:g} | " + " | ".join(cells) + " |")
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.4), sharey=True)
     colours = plt.get_cmap("tab10").colors
     tasks = list(dict.fromkeys(task for task, _, _ in rows))  # one colour per task, the mode by line style
@@ -320,11 +341,13 @@ def q_sweep() -> None:
     fig.tight_layout()
     save(fig, "q_sweep.png")
     plt.close(fig)
+    return "\n".join(out)
 
 
-def brush_more_table() -> None:
+def brush_more_table() -> str:
     """The two costs on brush's 20 further evaluation scenes (seeds 10-29), and with seeds 0-9 added."""
-    print("| obstacle | cost | rho (m) | scenes | unguided: success and collision-free | clean: success | clean: collision-free | "
+    out: list[str] = []
+    out.append("| obstacle | cost | rho (m) | scenes | unguided: success and collision-free | clean: success | clean: collision-free | "
           "clean: success and collision-free | over seeds 0-29 (clean) |\n|---|---|---|---|---|---|---|---|---|")
     for o in ("bottle", "kettle"):
         for prefix, cost in (("", "ee"), ("carried_", "carried")):
@@ -338,47 +361,52 @@ def brush_more_table() -> None:
                 f = {r["mode"]: r for r in first["results"]}["clean"]
                 hits = round(by["clean"]["success_and_collision_free"] * n + f["success_and_collision_free"] * len(first["seeds"]))
                 both = f"{hits}/{n + len(first['seeds'])}"
-            print(f"| {o} | {cost} | {by['clean']['guidance']['rho']:g} | {doc['seeds'][0]}-{doc['seeds'][-1]} | "
+            out.append(f"| {o} | {cost} | {by['clean']['guidance']['rho']:g} | {doc['seeds'][0]}-{doc['seeds'][-1]} | "
                   f"{pct(by['none']['success_and_collision_free'])} | {pct(by['clean']['success'])} | "
                   f"{pct(by['clean']['collision_free'])} | **{pct(by['clean']['success_and_collision_free'])}** | {both} |")
+    return "\n".join(out)
 
 
-def room_table() -> None:
+def room_table() -> str:
     """experiments/task_room.py: the clearance the scripted demonstration itself keeps."""
+    out: list[str] = []
     doc = load("task_room")
     if not doc:
-        print("Not run (`python experiments/task_room.py --out docs/results/task_room.json`).")
-        return
+        out.append("Not run (`python experiments/task_room.py --out docs/results/task_room.json`).")
+        return "\n".join(out)
     qs = [f"{q:g}" for q in doc["q_stars"]]
-    print(f"| task | obstacle | scenes | expert's path through the obstacle | clearance at the task's end, median (m) | "
+    out.append(f"| task | obstacle | scenes | expert's path through the obstacle | clearance at the task's end, median (m) | "
           + " | ".join(f"end clearance < {q} m" for q in qs) + " |\n|---|---|---|---|---|" + "---|" * len(qs))
     for r in doc["rows"]:
         n = len(r["scenes"])
-        print(f"| {r['task']} | {r['obstacle']} | {n} | {r['path_blocked']}/{n} | {r['median_final_clearance']:.3f} | "
+        out.append(f"| {r['task']} | {r['obstacle']} | {n} | {r['path_blocked']}/{n} | {r['median_final_clearance']:.3f} | "
               + " | ".join(f"{r['final_below'][q]}/{n}" for q in qs) + " |")
     total = sum(len(r["scenes"]) for r in doc["rows"])
-    print(f"| all | | {total} | {sum(r['path_blocked'] for r in doc['rows'])}/{total} | | "
+    out.append(f"| all | | {total} | {sum(r['path_blocked'] for r in doc['rows'])}/{total} | | "
           + " | ".join(f"{sum(r['final_below'][q] for r in doc['rows'])}/{total}" for q in qs) + " |")
+    return "\n".join(out)
 
 
-def probe_table() -> None:
+def probe_table() -> str:
     """Closest approach of one sampled trajectory to C_ob (experiments/guidance_probe.py), for the
     shipped sample-prediction policy and the first round's epsilon one, DDIM-16, Q* = 0.20 m."""
+    out: list[str] = []
     docs = {"sample": load("guidance_probe_pour"), "epsilon": load("epsilon/guidance_probe_pour")}
     if not all(docs.values()):
-        return
-    print("| prediction | mode | rho (m) | closest approach, with last step (m) | without (m) | largest jump with / without (m) |\n"
+        return "\n".join(out)
+    out.append("| prediction | mode | rho (m) | closest approach, with last step (m) | without (m) | largest jump with / without (m) |\n"
           "|---|---|---|---|---|---|")
     for pred, doc in docs.items():
         rows = [r for r in doc["rows"] if r["scheduler"] == "ddim-16" and r["q_star"] == 0.2]
         base = next(r for r in rows if r["mode"] == "none")
-        print(f"| {pred} | none | | {base['min_distance']:.3f} | | {base['max_jump']:.3f} |")
+        out.append(f"| {pred} | none | | {base['min_distance']:.3f} | | {base['max_jump']:.3f} |")
         for mode in ("noisy", "clean"):
             for rho in sorted({r["rho"] for r in rows if r["mode"] == mode}):
                 w = next(r for r in rows if r["mode"] == mode and r["rho"] == rho and r.get("last_step", True))
                 wo = next((r for r in rows if r["mode"] == mode and r["rho"] == rho and r.get("last_step") is False), None)
-                print(f"| {pred} | {mode} | {rho:g} | {w['min_distance']:.3f} | {wo['min_distance']:.3f} | "
+                out.append(f"| {pred} | {mode} | {rho:g} | {w['min_distance']:.3f} | {wo['min_distance']:.3f} | "
                       f"{w['max_jump']:.3f} / {wo['max_jump']:.3f} |" if wo else f"| {pred} | {mode} | {rho:g} | {w['min_distance']:.3f} | - | - |")
+    return "\n".join(out)
 
 
 def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -404,10 +432,11 @@ OPTIONAL = ("_rho03",)  # rows shown only where the document exists
 BLOCKED_SETTINGS = (("pour", "bottle"), ("brush", "kettle"))
 
 
-def blocked_table() -> None:
+def blocked_table() -> str:
     """Per setting and policy, per mode: success, collision-free and both with Wilson 95%
     intervals; the paired count of scenes clean won and lost against unguided."""
-    print("| task | obstacle | policy | mode | rho (m) | success | collision-free | success and collision-free | steps in contact |\n"
+    out: list[str] = []
+    out.append("| task | obstacle | policy | mode | rho (m) | success | collision-free | success and collision-free | steps in contact |\n"
           "|---|---|---|---|---|---|---|---|---|")
     pairs = []
     for t, o in BLOCKED_SETTINGS:
@@ -415,7 +444,7 @@ def blocked_table() -> None:
             doc = load(pattern.format(t=t, o=o))
             if not doc:
                 if not pattern.endswith(OPTIONAL):
-                    print(f"| {t} | {o} | {label} | not run | | | | | |")
+                    out.append(f"| {t} | {o} | {label} | not run | | | | | |")
                 continue
             eps = doc["per_episode"]
             n = len(eps)
@@ -424,7 +453,7 @@ def blocked_table() -> None:
                 recs = [ep[i] for ep in eps]
                 rho = "" if m == "none" else f"{doc['results'][i]['guidance']['rho']:g}"
                 both = sum(r["success"] and r["collision_free"] for r in recs)
-                print(f"| {t} | {o} | {label} | {m} | {rho} | {rate_ci(sum(r['success'] for r in recs), n)} | "
+                out.append(f"| {t} | {o} | {label} | {m} | {rho} | {rate_ci(sum(r['success'] for r in recs), n)} | "
                       f"{rate_ci(sum(r['collision_free'] for r in recs), n)} | **{rate_ci(both, n)}** | "
                       f"{sum(r['collision_steps'] for r in recs)} |")
             if "clean" in modes and "none" in modes:
@@ -434,105 +463,117 @@ def blocked_table() -> None:
                 pairs.append((t, o, label, sum(g and not b for g, b in zip(good, base)),
                               sum(b and not g for g, b in zip(good, base)), n))
     if pairs:
-        print("\nPaired (the modes share every scene and every noise draw): scenes where clean guidance was "
+        out.append("\nPaired (the modes share every scene and every noise draw): scenes where clean guidance was "
               "successful and collision-free and the unguided side was not, and the reverse.\n")
-        print("| task | obstacle | policy | clean only | unguided only | scenes |\n|---|---|---|---|---|---|")
+        out.append("| task | obstacle | policy | clean only | unguided only | scenes |\n|---|---|---|---|---|---|")
         for t, o, label, won, lost, n in pairs:
-            print(f"| {t} | {o} | {label} | {won} | {lost} | {n} |")
+            out.append(f"| {t} | {o} | {label} | {won} | {lost} | {n} |")
+    return "\n".join(out)
 
 
-def blocked_scenes_table() -> None:
+def blocked_scenes_table() -> str:
     """Acceptance of the blocked-path rule on the evaluation documents: seeds tried from 40 on,
     accepted, and the rejections by reason; then the accepted seeds and their detours."""
+    out: list[str] = []
     rows = []
     for t, o in BLOCKED_SETTINGS:
         doc = next((d for d in (load(p.format(t=t, o=o)) for _, p in BLOCKED_POLICIES) if d and "placement" in d), None)
         if doc and doc["placement"].get("rule") == "blocked":
             rows.append((t, o, doc["placement"]))
     if not rows:
-        print("Not run yet.")
-        return
-    print("| task | obstacle | seeds tried | accepted | too close to a target | expert's path clear | no clean detour |"
+        out.append("Not run yet.")
+        return "\n".join(out)
+    out.append("| task | obstacle | seeds tried | accepted | too close to a target | expert's path clear | no clean detour |"
           "\n|---|---|---|---|---|---|---|")
     for t, o, pl in rows:
         reasons = [r["reason"] for r in pl["rejected"]]
         close = sum("at rest" in r for r in reasons)
         clear = sum("does not touch" in r for r in reasons)
-        print(f"| {t} | {o} | {pl['tried']} | {len(pl['accepted'])} ({pct(len(pl['accepted']) / pl['tried'])}) | "
+        out.append(f"| {t} | {o} | {pl['tried']} | {len(pl['accepted'])} ({pct(len(pl['accepted']) / pl['tried'])}) | "
               f"{close} | {clear} | {len(reasons) - close - clear} |")
-    print()
+    out.append("")
     for t, o, pl in rows:
         scenes = ", ".join(f"{a['seed']} ({a['detour']})" for a in pl["accepted"])
-        print(f"- {t} / {o}, accepted seeds (the detour that cleared it): {scenes}")
+        out.append(f"- {t} / {o}, accepted seeds (the detour that cleared it): {scenes}")
+    return "\n".join(out)
 
 
-def spread_table() -> None:
+def spread_table() -> str:
     """`eval probe` of the shipped (scripted-demonstration) and the human-style policies."""
-    print("| task | policy | spread over 16 noise seeds (mm) | push share after step 0 / 8 / 12 / 14 / 15 |\n|---|---|---|---|")
+    out: list[str] = []
+    out.append("| task | policy | spread over 16 noise seeds (mm) | push share after step 0 / 8 / 12 / 14 / 15 |\n|---|---|---|---|")
     for t in ("pour", "brush"):
         for label, name in (("scripted demos (shipped)", f"{t}_probe"), ("human-style demos", f"{t}_human_probe")):
             doc = load(name)
             if not doc:
-                print(f"| {t} | {label} | not run | |")
+                out.append(f"| {t} | {label} | not run | |")
                 continue
             sv = doc["survival"]
             picks = [sv[i] for i in (0, 8, 12, 14, len(sv) - 1) if i < len(sv)]
-            print(f"| {t} | {label} | {doc['spread_mm']:.2f} | " + " / ".join(f"{v:.3f}" for v in picks) + " |")
+            out.append(f"| {t} | {label} | {doc['spread_mm']:.2f} | " + " / ".join(f"{v:.3f}" for v in picks) + " |")
+    return "\n".join(out)
 
 
-def human_success_table() -> None:
-    print("| task | scripted demos (shipped), 80 epochs | human-style demos, 60 epochs |\n|---|---|---|")
+def human_success_table() -> str:
+    out: list[str] = []
+    out.append("| task | scripted demos (shipped), 80 epochs | human-style demos, 60 epochs |\n|---|---|---|")
     for t in ("pour", "brush"):
         old, new = load(f"{t}_success"), load(f"{t}_human_success")
         cell = lambda d: rate_ci(round(d["success_rate"] * d["episodes"]), d["episodes"]) if d else "not run"  # noqa: E731
-        print(f"| {t} | {cell(old)} | {cell(new)} |")
+        out.append(f"| {t} | {cell(old)} | {cell(new)} |")
+    return "\n".join(out)
 
 
-def latency_table() -> None:
+def latency_table() -> str:
+    out: list[str] = []
     doc = load("bench_policy")
     if not doc:
-        return
-    print(f"\n`lan-o3dp bench policy --threads {doc['threads']}`, preset {doc['model']['preset']} "
+        return "\n".join(out)
+    out.append(f"\n`lan-o3dp bench policy --threads {doc['threads']}`, preset {doc['model']['preset']} "
           f"({doc['model']['params'] / 1e6:.2f} M parameters), batch 1 unless noted, p50 ms:\n")
-    print("| scheduler | mode | grad | batch | torch | onnx |\n|---|---|---|---|---|---|")
+    out.append("| scheduler | mode | grad | batch | torch | onnx |\n|---|---|---|---|---|---|")
     rows: dict[tuple, dict] = {}
     for r in doc["results"]:
         if r.get("c_ob", "once") != "once" or r.get("cost", "ee") != "ee" or r.get("spinning"):
             continue  # per-waypoint, carried and spinning rows have their own tables
         rows.setdefault((r["scheduler"], r["steps"], r["mode"], r.get("grad", ""), r["batch"]), {})[r["backend"]] = r["ms_p50"]
     for (s, n, m, g, b), v in rows.items():
-        print(f"| {s.upper()}-{n} | {m} | {g} | {b} | {v.get('torch', '-')} | {v.get('onnx', '-')} |")
+        out.append(f"| {s.upper()}-{n} | {m} | {g} | {b} | {v.get('torch', '-')} | {v.get('onnx', '-')} |")
+    return "\n".join(out)
 
 
-def c_ob_latency() -> None:
+def c_ob_latency() -> str:
     """One C_ob against each waypoint's own, from one `bench policy` run (clean mode)."""
+    out: list[str] = []
     doc = load("bench_policy_c_ob")
     if not doc:
-        print("Not run (`lan-o3dp bench policy --schedulers ddim --json > docs/results/bench_policy_c_ob.json`).")
-        return
-    print(f"`lan-o3dp bench policy --threads {doc['threads']} --schedulers ddim`, clean mode, p50 ms "
+        out.append("Not run (`lan-o3dp bench policy --schedulers ddim --json > docs/results/bench_policy_c_ob.json`).")
+        return "\n".join(out)
+    out.append(f"`lan-o3dp bench policy --threads {doc['threads']} --schedulers ddim`, clean mode, p50 ms "
           f"(per_waypoint / once in brackets):\n")
-    print("| backend | scheduler | grad | batch | once | per_waypoint |\n|---|---|---|---|---|---|")
+    out.append("| backend | scheduler | grad | batch | once | per_waypoint |\n|---|---|---|---|---|---|")
     ee = [r for r in doc["results"] if r.get("cost", "ee") == "ee" and not r.get("spinning")]  # as the table says
     once = {(r["backend"], r["steps"], r.get("grad"), r["batch"]): r["ms_p50"] for r in ee
             if r["mode"] == "clean" and r.get("c_ob", "once") == "once"}
     for r in ee:
         if r.get("c_ob") == "per_waypoint":
             base = once[(r["backend"], r["steps"], r.get("grad"), r["batch"])]
-            print(f"| {r['backend']} | {r['scheduler'].upper()}-{r['steps']} | {r.get('grad')} | {r['batch']} | {base} | "
+            out.append(f"| {r['backend']} | {r['scheduler'].upper()}-{r['steps']} | {r.get('grad')} | {r['batch']} | {base} | "
                   f"{r['ms_p50']} ({r['ms_p50'] / base:.2f}x) |")
+    return "\n".join(out)
 
 
-def spinning_latency() -> None:
+def spinning_latency() -> str:
     """ONNX Runtime's thread spinning off against on, each cost and C_ob, from one `bench policy` run."""
+    out: list[str] = []
     doc = load("bench_policy_spinning")
     if not doc:
-        print("Not run (`lan-o3dp bench policy --schedulers ddim --onnx-spinning off,on --json "
+        out.append("Not run (`lan-o3dp bench policy --schedulers ddim --onnx-spinning off,on --json "
               "> docs/results/bench_policy_spinning.json`).")
-        return
-    print(f"`lan-o3dp bench policy --threads {doc['threads']} --schedulers ddim --onnx-spinning off,on`, p50 ms "
+        return "\n".join(out)
+    out.append(f"`lan-o3dp bench policy --threads {doc['threads']} --schedulers ddim --onnx-spinning off,on`, p50 ms "
           f"(spinning on / off in brackets):\n")
-    print("| scheduler | mode | grad | cost | C_ob | batch | torch | onnx, spinning off | onnx, spinning on |\n"
+    out.append("| scheduler | mode | grad | cost | C_ob | batch | torch | onnx, spinning off | onnx, spinning on |\n"
           "|---|---|---|---|---|---|---|---|---|")
     cells: dict[tuple, dict] = {}
     for r in doc["results"]:
@@ -542,10 +583,11 @@ def spinning_latency() -> None:
         cells.setdefault(key, {})[column] = r["ms_p50"]
     for (sched, mode, grad, cost, point, batch), v in cells.items():
         on = f"{v['on']} ({v['on'] / v['off']:.2f}x)" if "on" in v and "off" in v else v.get("on", "-")
-        print(f"| {sched} | {mode} | {grad} | {cost} | {point} | {batch} | {v.get('torch', '-')} | {v.get('off', '-')} | {on} |")
+        out.append(f"| {sched} | {mode} | {grad} | {cost} | {point} | {batch} | {v.get('torch', '-')} | {v.get('off', '-')} | {on} |")
+    return "\n".join(out)
 
 
-def last_step_pairs() -> None:
+def last_step_pairs() -> str:
     pairs = []
     for prefix, tasks, obstacles in (("", ("brush", "tape_to_drawer"), ("bottle", "kettle")), ("q020_", ("pour",), ("bottle", "kettle"))):
         with_last = {(t, o): b for t, o, b in avoidance_rows(prefix, "", tasks)}
@@ -555,7 +597,7 @@ def last_step_pairs() -> None:
                 if (t, o) in with_last and (t, o) in without:
                     label = o + (" (Q* 0.2)" if prefix else "")
                     pairs += [(t, label, with_last[t, o]), (t, label + " w/o last", without[t, o])]
-    avoidance_table(pairs, "last_step.png", "with and without guidance on the final denoising step (same scenes, same rho)")
+    return avoidance_table(pairs, "last_step.png", "with and without guidance on the final denoising step (same scenes, same rho)")
 
 
 # Template marker -> what fills it (docs/results.md is experiments/results_template.md filled in).
@@ -592,10 +634,13 @@ SECTIONS = {
 }
 
 
-if __name__ == "__main__":
+def render() -> dict[str, str]:
+    """Every section's text, by template marker."""
+    return {name: fill().strip("\n") for name, fill in SECTIONS.items()}
+
+
+def main(argv: list[str] | None = None) -> int:
     import argparse
-    import contextlib
-    import io
     import re
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -603,18 +648,17 @@ if __name__ == "__main__":
     ap.add_argument("--write", type=Path, default=None,
                     help="fill experiments/results_template.md's {{markers}} and write it here (docs/results.md)")
     ap.add_argument("--no-plots", action="store_true", help="tables only; leave the PNGs as they are")
-    args = ap.parse_args()
-    RESULTS = args.dir.resolve()
-    PLOTS = not args.no_plots
-    out = {}
-    for name, fill in SECTIONS.items():
-        buf = io.StringIO()
-        with contextlib.redirect_stdout(buf):
-            fill()
-        out[name] = buf.getvalue().strip("\n")
+    args = ap.parse_args(argv)
+    configure(args.dir, not args.no_plots)
+    out = render()
     if args.write:
         template = (Path(__file__).with_name("results_template.md")).read_text()
         args.write.write_text(re.sub(r"\{\{(\w+)\}\}", lambda m: out[m.group(1)], template))
     else:
         for name, text in out.items():
             print(f"## {name}\n\n{text}\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -25,27 +25,16 @@ VISUAL_KEYS = {"points": "point_cloud", "scene": "scene_point_cloud", "rgb": "im
 
 
 def read_episodes(path: str | Path, task: str, obs: str) -> tuple[list[dict[str, Any]], list[int], dict[str, Any]]:
-    """The store's episodes of ``task`` as arrays for ``--obs``; also their indices and the store's info.
-
-    Raises:
-        CliError: no such store, no episode of ``task``, or the visual key is not stored.
-    """
-    from demos.store import ACTION, STATE, DemoStore, StoreError
+    """:func:`demos.read_episodes` for ``--obs``, its errors as :class:`CliError`."""
+    from demos import StoreError, read_episodes as read
 
     try:
-        store = DemoStore.open(path)
-        info = store.info()
-        visual = VISUAL_KEYS[obs]
-        if visual not in info["keys"]:
-            hint = " (collect without --no-scene-cloud)" if obs == "scene" else ""
-            raise CliError(f"{store.path} has no data/{visual} for --obs {obs}{hint}; it has {sorted(info['keys'])}")
-        indices = [i for i, r in enumerate(store.records()) if r.get("task") == task]
-        if not indices:
-            raise CliError(f"{store.path} holds no episode of task {task!r}; it holds {info['tasks'] or 'no episodes'}")
-        episodes = [store.episode(i, keys=[visual, STATE, ACTION]).data for i in indices]
+        return read(path, task, VISUAL_KEYS[obs])
     except StoreError as exc:
-        raise CliError(str(exc)) from None
-    return episodes, indices, info
+        message = str(exc)
+        if "has no data/" in message:
+            message = message.replace("; it has", f" for --obs {obs}; it has")
+        raise CliError(message) from None
 
 
 def resample_clouds(episodes: list[dict[str, Any]], key: str, n: int) -> list[dict[str, Any]]:
