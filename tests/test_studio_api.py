@@ -439,3 +439,12 @@ def test_a_studio_started_in_any_folder_writes_nothing_there(tmp_path, monkeypat
         assert list(cwd.iterdir()) == [], f"the studio wrote into the folder it was started in: {list(cwd.iterdir())}"
     finally:
         s.close()
+
+
+def test_a_failed_side_says_why() -> None:
+    from studio.closed_loop import SideFigures
+    from studio.web.scene import failure_reason
+
+    assert failure_reason(SideFigures(done=True, step=160)) == "time limit (160 steps)"
+    assert failure_reason(SideFigures(done=True, step=160, collisions=3)) == "time limit (160 steps), 3 steps in contact"
+    assert failure_reason(SideFigures(done=True, step=40, reason="bowl left the table")) == "bowl left the table"

@@ -62,6 +62,15 @@ def _rgb(spec: Any) -> tuple[int, int, int]:
     return int(r * 255), int(g * 255), int(b * 255)
 
 
+def failure_reason(figures: Any) -> str:
+    """Why a finished side failed, in words: the env's reason (a spill, off the table, the IK),
+    else the step limit (with the contacts it made, if any)."""
+    if figures.reason:
+        return figures.reason
+    touched = f", {figures.collisions} steps in contact" if figures.collisions else ""
+    return f"time limit ({figures.step} steps){touched}"
+
+
 def _cm(metres: float) -> str:
     return "-" if not np.isfinite(metres) else f"{metres * 100:.1f} cm"
 
@@ -427,7 +436,7 @@ class Scene:
         if g.active and g.c_ob == "per_waypoint":
             setting += " C_ob per waypoint"
         clear = "-" if f.min_clearance == float("inf") else f"{f.min_clearance * 100:.1f} cm"
-        done = "SUCCESS" if f.success else ("failed" if f.done else f"step {f.step}")
+        done = "SUCCESS" if f.success else (f"failed: {failure_reason(f)}" if f.done else f"step {f.step}")
         return f"{setting}\ncollisions {f.collisions_text()} | min clearance {clear} | {done}"
 
     def _interpolate_robot(self, frame: Frame, now: float) -> None:
