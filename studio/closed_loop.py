@@ -34,7 +34,7 @@ from typing import Any, Iterable, Sequence
 import numpy as np
 import torch
 
-from policy import STATE, DiffusionPolicyModel, GuidanceParams, InferenceCancelled, SampleResult
+from policy import STATE, DiffusionPolicyModel, GuidanceParams, InferenceCancelled, SampleResult, make_denoiser
 from policy.diffusion import OBS_KEY
 from policy.guidance import carried_offsets
 from policy.inputs import batch_inputs, member_inputs, uses_held
@@ -53,6 +53,21 @@ HOLD_TRACK_RADIUS = 0.06
 # deep, down to the table top and within its outline seen from above (its underside is never
 # seen); later views add what they see.
 HELD_FILL_DEPTH = 0.1
+
+
+def resolve_backend(backend: str) -> str:
+    """``auto`` -> ``onnx`` when ONNX Runtime imports, else ``torch``; others as given (checked)."""
+    from policy import BACKENDS
+
+    if backend == "auto":
+        try:
+            import onnxruntime  # noqa: F401
+        except ImportError:
+            return "torch"
+        return "onnx"
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be auto or one of {BACKENDS}, got {backend!r}")
+    return backend
 
 
 def env_options(config: Any) -> dict[str, Any]:
@@ -230,6 +245,9 @@ class ClosedLoop:
             ``scheduler`` and ``steps`` (one sample batch shares them).
         record_history: keep the denoising history of every inference (the animation).
         seed: seeds the per-inference noise seeds (same seed -> same rollouts).
+        backend: the denoiser for every step that needs no network gradient: ``onnx`` (ONNX
+            Runtime, about 1.5x faster here), ``torch``, or ``auto`` (onnx when onnxruntime
+            imports); a step with the exact gradient runs torch whatever this says.
     """
 
     def __init__(
@@ -240,6 +258,7 @@ class ClosedLoop:
         guidance: Sequence[GuidanceParams],
         record_history: bool = True,
         seed: int = 0,
+        backend: str = "auto",
     ) -> None:
         if len(envs) < 1 or len(envs) != len(guidance):
             raise ValueError(f"need one guidance per env, got {len(envs)} envs and {len(guidance)} guidance settings")
@@ -250,6 +269,9 @@ class ClosedLoop:
             check_env(model.config, env)
         self.model = model.eval()
         self.config = model.config
+        self.backend = resolve_backend(backend)
+        # Spinning off: physics, rendering and the projection run between two inferences here.
+        self._denoiser = make_denoiser(model, self.backend, threads=torch.get_num_threads(), spinning=False)
         self._visual_key = OBS_KEY[self.config.obs_type]
         self.record_history = record_history
         self.sides = [_Side(env, g, deque(maxlen=self.config.n_obs_steps)) for env, g in zip(envs, guidance)]
@@ -382,7 +404,7 @@ class ClosedLoop:
                 carried: Any, cloud: Any) -> SampleResult:
         anchors = np.stack([s.obs.robot.ee_position if s.last_command is None else s.last_command for s in self.sides])
         return self.model.sample(obs, guidance=params, c_ob=c_ob, seed=seeds, return_history=self.record_history,
-                                 cond=cond, carried=carried, obstacle_cloud=cloud, arm=self._arm_spheres,
+                                 denoiser=self._denoiser, cond=cond, carried=carried, obstacle_cloud=cloud, arm=self._arm_spheres,
                                  sides=[s.detour_side for s in self.sides], anchors=anchors, cancel=self.cancel)
 
     def _arm_spheres(self, member: int, plan: np.ndarray) -> np.ndarray:

@@ -40,6 +40,7 @@ class EvalSpec:
     # Per seed, the obstacle request found by the blocked-path rule (sim/blocked_path.py);
     # seeds not listed place the obstacle by ``at`` or the slide rule.
     scenes: tuple[tuple[int, dict[str, Any]], ...] = ()
+    backend: str = "auto"  # the closed loop's denoiser (studio.closed_loop.resolve_backend)
 
 
 def member_guidance(base: Any, calibrated: dict[str, float], modes: Sequence[str],
@@ -68,7 +69,7 @@ def _episode_chunk(spec: EvalSpec, seeds: Sequence[int]) -> list[list[dict[str, 
     try:
         for _ in spec.modes:
             envs.append(Env(spec.task, camera=spec.camera, **env_options(model.config)))
-        loop = ClosedLoop(model, envs, guidance=params, record_history=False)
+        loop = ClosedLoop(model, envs, guidance=params, record_history=False, backend=spec.backend)
         obstacles = [ObstacleRequest.parse(spec.obstacle, spec.at, scale=spec.obstacle_scale)] if spec.obstacle else []
         placed = {seed: [ObstacleRequest(**req)] for seed, req in spec.scenes}
         limit = spec.max_steps or envs[0].max_steps
@@ -103,9 +104,12 @@ def run_episodes(spec: EvalSpec, seeds: Sequence[int], *, workers: int = 1) -> l
 
 def success_report(spec: EvalSpec, seeds: Sequence[int], *, workers: int = 1) -> dict[str, Any]:
     records = [r[0] for r in run_episodes(spec, seeds, workers=workers)]
+    from studio.closed_loop import resolve_backend
+
     return {
         "task": spec.task,
         "checkpoint": spec.checkpoint,
+        "backend": resolve_backend(spec.backend),
         "camera": spec.camera,
         "perturb": spec.perturb,
         "episodes": len(records),
@@ -153,7 +157,10 @@ def avoidance_report(spec: EvalSpec, seeds: Sequence[int], *, workers: int = 1,
             "success_and_collision_free": sum(r["success"] and r["collision_free"] for r in recs) / n,
         })
     rule = placement or {"rule": "at" if spec.at is not None else "slide"}
-    return {"task": spec.task, "checkpoint": spec.checkpoint, "obstacle": spec.obstacle, "at": spec.at,
+    from studio.closed_loop import resolve_backend
+
+    return {"task": spec.task, "checkpoint": spec.checkpoint, "backend": resolve_backend(spec.backend),
+            "obstacle": spec.obstacle, "at": spec.at,
             "obstacle_scale": spec.obstacle_scale, "placement": rule, "seeds": [int(s) for s in seeds],
             "results": results, "per_episode": per_seed}
 
@@ -193,7 +200,10 @@ def calibrate_report(spec: EvalSpec, obstacles: Sequence[str], rhos: Sequence[fl
     for mode in spec.modes:
         ranked = sorted(rhos, key=lambda r: (-table[f"{mode}@{float(r):g}"], r))
         best[mode] = float(ranked[0])
-    return {"task": spec.task, "checkpoint": spec.checkpoint, "obstacles": list(obstacles),
+    from studio.closed_loop import resolve_backend
+
+    return {"task": spec.task, "checkpoint": spec.checkpoint, "backend": resolve_backend(spec.backend),
+            "obstacles": list(obstacles),
             "obstacle_scale": spec.obstacle_scale, "placement": placement, "seeds": [int(s) for s in seeds],
             "seeds_per_obstacle": used_seeds, "grid": [float(r) for r in rhos],
             "guidance": common, "score": table, "rates": parts, "rho": best}

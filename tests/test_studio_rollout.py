@@ -234,3 +234,22 @@ def test_a_guidance_edit_never_waits_for_the_stepping_lock() -> None:
         holder.join()
         for env in state.loop.envs:
             env.close()
+
+
+def test_the_onnx_backend_runs_the_same_closed_loop_as_torch() -> None:
+    g = GuidanceParams(mode="clean", rho=0.05, q_star=0.5, steps=4)
+    envs = {b: [sim.Env("pour", n_points=64, image_size=(64, 64)) for _ in range(2)] for b in ("torch", "onnx")}
+    envs["torch"][0].reset(0)
+    model = untrained_model(TINY, envs["torch"][0].robot.state().vector)
+    loops = {b: ClosedLoop(model, envs[b], guidance=[g, g.replace(mode="none")], seed=3, backend=b) for b in envs}
+    assert loops["onnx"].backend == "onnx" and loops["torch"].backend == "torch"
+    for loop in loops.values():
+        loop.reset(0, obstacles=["box"])
+        loop.run(9)  # two inferences
+    a, b = (loops[k].last_inference.result.actions for k in ("torch", "onnx"))
+    np.testing.assert_allclose(a, b, atol=1e-4)  # float tolerance: the same plans
+    for i in range(2):
+        np.testing.assert_allclose(np.asarray(loops["torch"].sides[i].trail), np.asarray(loops["onnx"].sides[i].trail),
+                                   atol=1e-3)
+    with pytest.raises(ValueError, match="backend must be"):
+        ClosedLoop(model, envs["torch"], guidance=[g, g], backend="tensorrt")

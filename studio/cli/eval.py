@@ -57,7 +57,7 @@ def _seeds(args: argparse.Namespace) -> range:
 def _success(args: argparse.Namespace) -> int:
     from studio.evaluation import EvalSpec, success_report
 
-    spec = EvalSpec(task=args.task, checkpoint=_check(args), camera=args.camera, perturb=args.perturb)
+    spec = EvalSpec(task=args.task, checkpoint=_check(args), camera=args.camera, perturb=args.perturb, backend=args.backend)
     t0 = time.perf_counter()
     doc = _run(success_report, spec, args)
     doc["seconds"] = round(time.perf_counter() - t0, 1)
@@ -138,7 +138,7 @@ def _avoidance(args: argparse.Namespace) -> int:
         _validate(mode, g)
         guidance.append(g)
     spec = EvalSpec(task=args.task, checkpoint=ckpt, camera=args.camera, obstacle=args.obstacle, at=at,
-                    obstacle_scale=args.obstacle_scale, modes=tuple(modes), guidance=tuple(guidance))
+                    obstacle_scale=args.obstacle_scale, modes=tuple(modes), guidance=tuple(guidance), backend=args.backend)
     t0 = time.perf_counter()
     if at is None and _placement(args) == "blocked":
         _blocked_only(args)
@@ -206,7 +206,7 @@ def _calibrate(args: argparse.Namespace) -> int:
     for m in modes:
         _validate(m, common)
     spec = EvalSpec(task=args.task, checkpoint=ckpt, camera=args.camera, obstacle_scale=args.obstacle_scale,
-                    modes=tuple(modes), guidance=(common,))
+                    modes=tuple(modes), guidance=(common,), backend=args.backend)
     t0 = time.perf_counter()
     placement = _placement(args)
     if placement == "blocked":
@@ -279,6 +279,8 @@ def _common(p: argparse.ArgumentParser, seed: int = 0) -> None:
     p.add_argument("--seed", type=seed_arg, default=seed, help=f"first seed (default {seed}; evaluation uses 0+, calibration 500+, demos 1000+)")
     p.add_argument("--camera", choices=list(VIEWS), default="front", help="camera view")
     p.add_argument("--workers", type=positive_int, default=1, help="worker processes")
+    p.add_argument("--backend", choices=["auto", "onnx", "torch"], default="auto",
+                   help="the closed loop's denoiser (auto: ONNX Runtime when it imports; exact gradients run torch)")
     add_json_flag(p)
 
 

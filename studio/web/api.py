@@ -257,7 +257,8 @@ def create_api(studio: Any) -> FastAPI:
     @app.get("/api/health")
     def health() -> dict[str, Any]:
         return {"status": "ok", "task": state.task, "policy": state.source.label, "untrained": state.source.untrained,
-                "viser_port": studio.viser_port, "running": studio.runner.running, "error": studio.runner.error}
+                "backend": state.loop.backend, "viser_port": studio.viser_port, "running": studio.runner.running,
+                "error": studio.runner.error}
 
     @app.get("/api/tasks")
     def tasks() -> dict[str, Any]:
