@@ -600,6 +600,104 @@ def last_step_pairs() -> str:
     return avoidance_table(pairs, "last_step.png", "with and without guidance on the final denoising step (same scenes, same rho)")
 
 
+# The project mode (issue 19, beyond the paper): (task, obstacle) of the 30-scene documents.
+PROJECT_SETTINGS = (("pour", "bottle"), ("brush", "kettle"), ("tape_to_drawer", "kettle"))
+NO_OBSTACLE_SUCCESS = {"pour": "pour_success", "brush": "brush_success", "tape_to_drawer": "tape_to_drawer_success"}
+
+
+def _median(values: list[float]) -> float:
+    v = sorted(values)
+    return 0.5 * (v[(len(v) - 1) // 2] + v[len(v) // 2]) if v else float("nan")
+
+
+def project_table() -> str:
+    """Per setting and mode (sides of one batch, 30 scenes): success, collision-free and both with
+    Wilson 95% intervals, contacts by part, the median of each episode's largest executed step;
+    then the paired counts of project against each other mode."""
+    out: list[str] = []
+    out.append("| task | obstacle | scenes | mode | success | collision-free | success and collision-free | "
+               "contact steps by part | largest step, median (cm) |\n|---|---|---|---|---|---|---|---|---|")
+    pairs = []
+    for t, o in PROJECT_SETTINGS:
+        doc = load(f"{t}_project_avoid_{o}")
+        if not doc:
+            out.append(f"| {t} | {o} | | not run | | | | | |")
+            continue
+        eps = doc["per_episode"]
+        n = len(eps)
+        modes = [r["mode"] for r in eps[0]]
+        rule = doc["placement"]["rule"]
+        for i, m in enumerate(modes):
+            recs = [ep[i] for ep in eps]
+            parts: dict[str, int] = {}
+            for r in recs:
+                for k, v in r["collision_parts"].items():
+                    parts[k] = parts.get(k, 0) + v
+            part_text = ", ".join(f"{k} {v}" for k, v in parts.items() if v) or "none"
+            label = f"{m} (rho {doc['results'][i]['guidance']['rho']:g})" if m in ("noisy", "clean") else m
+            both = sum(r["success"] and r["collision_free"] for r in recs)
+            out.append(f"| {t} | {o} | {n} {rule} | {label} | {rate_ci(sum(r['success'] for r in recs), n)} | "
+                       f"{rate_ci(sum(r['collision_free'] for r in recs), n)} | **{rate_ci(both, n)}** | {part_text} | "
+                       f"{100 * _median([r['max_step'] for r in recs]):.1f} |")
+        if "project" in modes:
+            pi = modes.index("project")
+            good = [ep[pi]["success"] and ep[pi]["collision_free"] for ep in eps]
+            for other in (m for m in modes if m != "project"):
+                oi = modes.index(other)
+                base = [ep[oi]["success"] and ep[oi]["collision_free"] for ep in eps]
+                pairs.append((t, o, other, sum(g and not b for g, b in zip(good, base)),
+                              sum(b and not g for g, b in zip(good, base)), n))
+    if pairs:
+        out.append("\nPaired (the modes meet the same scenes): scenes where project was successful and collision-free "
+                   "and the other mode was not, and the reverse.\n")
+        out.append("| task | obstacle | against | project only | other only | scenes |\n|---|---|---|---|---|---|")
+        for t, o, other, won, lost, n in pairs:
+            out.append(f"| {t} | {o} | {other} | {won} | {lost} | {n} |")
+    rows = []
+    for t, o in PROJECT_SETTINGS:
+        doc, base = load(f"{t}_project_avoid_{o}"), load(NO_OBSTACLE_SUCCESS[t])
+        if doc and base and "project" in [r["mode"] for r in doc["results"]]:
+            r = next(r for r in doc["results"] if r["mode"] == "project")
+            rows.append(f"| {t} | {pct(base['success_rate'])} ({base['episodes']} episodes) | {pct(r['success'])} | "
+                        f"{100 * (r['success'] - base['success_rate']):+.0f} |")
+    if rows:
+        out.append("\nSuccess with the obstacle (project) against the same policy's success without one "
+                   "(`<task>_success`, seeds 0-19):\n")
+        out.append("| task | no obstacle | project, blocked scenes | points |\n|---|---|---|---|")
+        out += rows
+    return "\n".join(out)
+
+
+def project_ablation_table() -> str:
+    """Variants of the project mode as sides of one batch (experiments/project_ablation.py)."""
+    out: list[str] = []
+    found = False
+    for t, o in PROJECT_SETTINGS:
+        doc = load(f"{t}_project_ablation")
+        if not doc:
+            continue
+        found = True
+        eps = doc["per_episode"]
+        n = len(eps)
+        out.append(f"\n{t} with the {o}, the first {n} accepted scenes from seed {doc['seeds'][0]} "
+                   f"(`{doc.get('command', '')}`):\n")
+        out.append("| variant | overrides | success | collision-free | success and collision-free | contact steps by part | "
+                   "largest step, median (cm) |\n|---|---|---|---|---|---|---|")
+        for i, row in enumerate(doc["results"]):
+            recs = [ep[i] for ep in eps]
+            parts: dict[str, int] = {}
+            for r in recs:
+                for k, v in r["collision_parts"].items():
+                    parts[k] = parts.get(k, 0) + v
+            over = ", ".join(f"{k}={v}" for k, v in row.get("overrides", {}).items() if k != "mode") or "defaults"
+            both = sum(r["success"] and r["collision_free"] for r in recs)
+            out.append(f"| {row['mode']} | {over} | {sum(r['success'] for r in recs)}/{n} | "
+                       f"{sum(r['collision_free'] for r in recs)}/{n} | **{both}/{n}** | "
+                       f"{', '.join(f'{k} {v}' for k, v in parts.items() if v) or 'none'} | "
+                       f"{100 * _median([r['max_step'] for r in recs]):.1f} |")
+    return "\n".join(out) if found else "Not run (`python experiments/project_ablation.py ...`, commands in each document)."
+
+
 # Template marker -> what fills it (docs/results.md is experiments/results_template.md filled in).
 SECTIONS = {
     "rgb_budget": training_times,
@@ -631,6 +729,8 @@ SECTIONS = {
     "latency": latency_table,
     "c_ob_latency": c_ob_latency,
     "spinning_latency": spinning_latency,
+    "project": project_table,
+    "project_ablation": project_ablation_table,
 }
 
 
