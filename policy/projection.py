@@ -213,8 +213,9 @@ def project(
         hysteresis: keep ``side`` (False: choose the side afresh every inference).
         iterations: at most this many iterations.
         anchor: ``(3,)`` where the robot was last sent (the last executed action's position): the
-            held waypoints before ``start`` are put there, so the correction and the step check
-            start from the robot, not from the policy's estimate of the present.
+            held waypoints before ``start`` are put there, so the correction and the speed limit
+            start from the robot, not from the policy's estimate of the present; with an anchor
+            the speed limit applies to a plan that needs no correction too.
 
     Returns:
         :class:`Projection` with the corrected plan and what was measured on it.
@@ -264,16 +265,17 @@ def project(
         if biggest < 1e-9:
             break
         pos = pos + delta * (missing.max() / biggest)
-    if done == 0:  # clear as sampled: the plan runs as the policy made it
+    if done == 0 and anchor is None:  # clear as sampled: the plan runs as the policy made it
         pos = policy_pos
-    else:
+    else:  # never faster than the policy moves, from where the robot was sent (a plan that snaps
+        # back to the policy's own path after a detour included)
         pos = _rate_limited(pos, step_limit(policy_pos[start - 1 if start else 0:]), start)
     points, _, _ = _body_points(pos, rot, bodies)
     after, nearest_body, _ = _nearest(tree, cloud, points, radius)
     out = actions.copy()
     out[:, :3] = pos
     verified = _verify(after, margin, start, n_execute)
-    moved = float(np.linalg.norm(pos - policy_pos, axis=1).max())
+    moved = float(np.linalg.norm(pos[start:] - policy_pos[start:], axis=1).max(initial=0.0))
     return Projection(actions=out.astype(np.float32), before=before, after=after,
                       part=[PARTS[parts[j]] for j in nearest_body], verified=verified,
                       side=None if chosen is None else chosen.astype(np.float32), iterations=done, moved=moved)

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable
@@ -407,6 +408,7 @@ class Env:
         collided: set[str] = set()
         parts: set[str] = set()
         clearance = math.inf
+        t_physics = time.perf_counter()
         for s in range(self.substeps):
             p.stepSimulation(physicsClientId=self.cid)
             if robot.gripper_closed and robot.grasp_constraint is None:
@@ -441,7 +443,12 @@ class Env:
             done=success or reason is not None or self.step_count >= self.max_steps,
             reason=reason,
         )
-        return self.observe(), info
+        t_render = time.perf_counter()
+        obs = self.observe()
+        done_at = time.perf_counter()
+        # Wall seconds of this step's physics (substeps, contacts) and of its observation (render, clouds).
+        self.last_step_seconds = (t_render - t_physics, done_at - t_render)
+        return obs, info
 
     def _instability(self) -> str | None:
         for name, o in self.objects.items():

@@ -282,6 +282,8 @@ class ClosedLoop:
         self.n_inferences = 0
         self.control_step = 0
         self.sim_time = 0.0
+        # Wall seconds spent, summed since construction: inference, and per side physics and observation.
+        self.seconds = {"inference": 0.0, "physics": 0.0, "observe": 0.0, "side_steps": 0}
         self._shadow: Any = None  # sim.arm_shadow.ArmShadow, made at the first projection with the arm
         # Asked between denoising steps; True cancels the inference (policy.InferenceCancelled) and
         # the loop stays as it was (the studio's reset and pause set it).
@@ -382,6 +384,7 @@ class ClosedLoop:
                 side.rng.bit_generator.state = state
             raise
         wall = time.perf_counter() - t0
+        self.seconds["inference"] += wall
         start = to - 1
         projections = result.projection or [None] * len(self.sides)
         counts = []
@@ -506,6 +509,10 @@ class ClosedLoop:
                 continue
             action = side.queue.popleft()  # (Da,)
             side.obs, info = side.env.step(action)
+            physics, observe = getattr(side.env, "last_step_seconds", (0.0, 0.0))
+            self.seconds["physics"] += physics
+            self.seconds["observe"] += observe
+            self.seconds["side_steps"] += 1
             side.history.append(self._policy_step(side.obs))
             if uses_held(side.guidance) and len(side.obs.obstacle_points) > 0:
                 self._see_held(side)

@@ -156,3 +156,12 @@ def test_a_project_member_is_the_unguided_sample_with_its_positions_moved() -> N
     assert out.projection[0] is None and out.projection[1] is not None and out.projection[1].active
     assert np.allclose(out.actions[1, :, 3:], base[1, :, 3:], atol=1e-5)  # rotations and gripper kept
     assert not np.allclose(out.actions[1, :, :3], base[1, :, :3], atol=1e-3)
+
+
+def test_a_plan_that_snaps_back_after_a_detour_is_slowed_to_the_policys_speed() -> None:
+    plan = straight_plan(y=0.2)  # clear of the post, but the robot was last sent 12 cm to its left
+    anchor = np.array([0.3, 0.32, 0.2])
+    out = project(plan, cylinder(), Bodies(), margin=0.04, smooth=20.0, start=1, n_execute=8, anchor=anchor)
+    steps = np.linalg.norm(np.diff(out.actions[:, :3], axis=0), axis=1)
+    assert steps.max() <= step_limit(plan[:, :3]) + 1e-6
+    assert np.linalg.norm(out.actions[1, :3] - anchor) < 0.04  # no 12 cm jump in one control step

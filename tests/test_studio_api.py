@@ -448,3 +448,25 @@ def test_a_failed_side_says_why() -> None:
     assert failure_reason(SideFigures(done=True, step=160)) == "time limit (160 steps)"
     assert failure_reason(SideFigures(done=True, step=160, collisions=3)) == "time limit (160 steps), 3 steps in contact"
     assert failure_reason(SideFigures(done=True, step=40, reason="bowl left the table")) == "bowl left the table"
+
+
+def test_openapi_documents_the_refusals_as_they_are_sent(http) -> None:
+    spec = http.get("/openapi.json").json()
+    assert spec["components"]["securitySchemes"]["controlToken"]["scheme"].lower() == "bearer"
+    schemas = spec["components"]["schemas"]
+    for path, method in (("/api/guidance", "put"), ("/api/instruction", "post"), ("/api/rollouts", "post")):
+        op = spec["paths"][path][method]
+        assert {"controlToken": []} in op["security"], f"{method} {path} does not name the token"
+        for code in ("400", "403", "422", "429"):
+            assert code in op["responses"], f"{method} {path} does not document {code}"
+        ref = op["responses"]["422"]["content"]["application/json"]["schema"]["$ref"].rsplit("/", 1)[1]
+        assert set(schemas[ref]["properties"]) == {"detail", "errors"}
+    # what is sent matches what is documented
+    refused = http.put("/api/guidance", json={"rho": 0.1})
+    assert refused.status_code == 403 and set(refused.json()) == {"detail"}
+    bad = http.put("/api/guidance", json={"rho": "far"}, headers={"Authorization": f"Bearer {TOKEN}"})
+    assert bad.status_code == 422 and set(bad.json()) == {"detail", "errors"}
+    assert all(set(e) == {"loc", "msg"} for e in bad.json()["errors"])
+    garbled = http.put("/api/guidance", content=b"\xff\xfe{", headers={"Authorization": f"Bearer {TOKEN}",
+                                                                       "Content-Type": "application/json"})
+    assert garbled.status_code in (400, 422) and "detail" in garbled.json()

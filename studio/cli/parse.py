@@ -18,7 +18,7 @@ from typing import Any
 
 from studio.cli import CliError, add_json_flag, emit
 
-REGRESSION = Path(__file__).resolve().parents[1] / "tests" / "data" / "parse_regression.json"
+REGRESSION = Path(__file__).resolve().parents[2] / "tests" / "data" / "parse_regression.json"
 
 
 def _parse(args: argparse.Namespace) -> int:

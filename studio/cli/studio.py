@@ -54,6 +54,9 @@ COUNTER_JS = """
 (() => {
   window.__viserFrames = 0; window.__viserBatches = 0; window.__viserMessages = 0;
   window.__viserNodes = new Set(); window.__viserRemoved = new Set(); window.__viserRobotFrames = 0;
+  window.__rafFrames = 0;  // frames the page draws (requestAnimationFrame callbacks)
+  const tick = () => { window.__rafFrames += 1; requestAnimationFrame(tick); };
+  requestAnimationFrame(tick);
   const Native = window.Worker;
   window.Worker = function(url, options) {
     const worker = new Native(url, options);
@@ -99,17 +102,26 @@ def measure_page_updates(url: str, studio: Any, seconds: float, *, warmup: float
             studio.runner.auto_reset = True  # a finished episode moves on to the next seed
             studio.runner.start()
             time.sleep(warmup)
-            f0, b0, r0 = page.evaluate("[window.__viserFrames, window.__viserMessages, window.__viserRobotFrames]")
+            counters = "[window.__viserFrames, window.__viserMessages, window.__viserRobotFrames, window.__rafFrames]"
+            f0, b0, r0, d0 = page.evaluate(counters)
             i0, s0, t0 = studio.state.loop.n_inferences, studio.state.control_steps_total, time.perf_counter()
-            e0 = studio.state.seed
+            e0, w0 = studio.state.seed, dict(studio.state.loop.seconds)
             time.sleep(seconds)
-            f1, b1, r1 = page.evaluate("[window.__viserFrames, window.__viserMessages, window.__viserRobotFrames]")
+            f1, b1, r1, d1 = page.evaluate(counters)
             i1, s1, t1 = studio.state.loop.n_inferences, studio.state.control_steps_total, time.perf_counter()
-            e1 = studio.state.seed
+            e1, w1 = studio.state.seed, dict(studio.state.loop.seconds)
         finally:
             browser.close()
     wall = t1 - t0
-    return {"page_updates_per_s": round((f1 - f0) / wall, 2),
+    side_steps = max(w1["side_steps"] - w0["side_steps"], 1)
+    inferences = max(i1 - i0, 1)
+    steps = s1 - s0
+    sim_seconds = steps * studio.state.loop.sides[0].env.dt
+    return {"page_updates_per_s": round((f1 - f0) / wall, 2), "page_frames_drawn_per_s": round((d1 - d0) / wall, 2),
+            "control_steps_per_s_per_side": round(steps / wall, 3), "real_time_factor": round(sim_seconds / wall, 3),
+            "inference_ms": round(1000 * (w1["inference"] - w0["inference"]) / inferences, 1),
+            "physics_ms_per_step": round(1000 * (w1["physics"] - w0["physics"]) / side_steps, 1),
+            "render_ms_per_step": round(1000 * (w1["observe"] - w0["observe"]) / side_steps, 1),
             "page_robot_pose_updates_per_s": round((r1 - r0) / wall, 2), "page_messages_per_s": round((b1 - b0) / wall, 1),
             "inferences": i1 - i0, "inferences_per_s": round((i1 - i0) / wall, 3),
             "control_steps_per_s": round((s1 - s0) / wall, 3), "episodes_started": e1 - e0,
@@ -135,13 +147,15 @@ def _bench(args: argparse.Namespace) -> int:
             "meets_target": result["page_updates_per_s"] >= 20,
             "policy": studio.state.source.label, "guidance": studio.state.guidance.to_dict(),
             "sides": 2, "denoising_animation": True, "machine": f"{platform.machine()}, {os.cpu_count()} CPUs",
-            "real_time_factor": round(studio.runner.real_time_factor, 3),
+            "runner_real_time_factor": round(studio.runner.real_time_factor, 3), "backend": studio.state.loop.backend,
             "server_scene_hz_setting": args.scene_hz, "server_update_ms": round(studio.scene.update_ms, 2),
         })
     finally:
         studio.close()
-    text = (f"scene updates received by the page: {result['page_updates_per_s']} /s "
-            f"(target >= 20), inferences {result['inferences']} in {result['seconds']} s")
+    text = (f"scene updates received by the page: {result['page_updates_per_s']} /s (target >= 20), frames drawn "
+            f"{result['page_frames_drawn_per_s']} /s; {result['control_steps_per_s_per_side']} control steps /s a side "
+            f"(real-time factor {result['real_time_factor']}), inference {result['inference_ms']} ms, physics "
+            f"{result['physics_ms_per_step']} ms and render {result['render_ms_per_step']} ms a step")
     emit(args, result, text)
     return 0
 

@@ -24,17 +24,19 @@ import typing
 from pathlib import Path
 from typing import Any, Literal, Optional
 
-from fastapi import Depends, FastAPI, HTTPException, Request
+from fastapi import Depends, FastAPI, HTTPException, Request, Security
+from fastapi.security import HTTPBearer
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, RedirectResponse
 from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel, ConfigDict, Field, create_model, model_validator
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+import web_assets
 from policy import GUIDANCE_MODES, GuidanceParams
 from policy.config import C_OB_KINDS, COST_KINDS
 from studio.language import MAX_CHARS
 
-WEB_ASSETS = Path(__file__).resolve().parent.parent / "web_assets"
+WEB_ASSETS = Path(web_assets.__file__).resolve().parent  # the device page (package data of the distribution)
 TOKEN_ENV = "LAN_O3DP_TOKEN"
 
 
@@ -202,6 +204,36 @@ def install_log_redaction(token: str | None = None) -> None:
             owner.addFilter(RedactTokens(token))
 
 
+# ----- the refusals, as they are sent -----
+class ErrorBody(BaseModel):
+    """Every refusal: what was wrong and what would be right."""
+
+    detail: str
+
+
+class FieldError(BaseModel):
+    loc: list[str | int]
+    msg: str
+
+
+class ValidationErrorBody(BaseModel):
+    """A request the schema refuses (422): one sentence, and each field's complaint."""
+
+    detail: str
+    errors: list[FieldError]
+
+
+# The bearer scheme in OpenAPI (the check itself is the middleware's: before the body is read).
+BEARER = HTTPBearer(auto_error=False, scheme_name="controlToken",
+                    description="the control token printed at start-up: Authorization: Bearer <token>")
+CONTROL_RESPONSES: dict[int | str, dict[str, Any]] = {
+    400: {"model": ErrorBody, "description": "the body is not JSON"},
+    403: {"model": ErrorBody, "description": "no valid control token (viewers may only read)"},
+    422: {"model": ValidationErrorBody, "description": "the body does not fit the schema"},
+    429: {"model": ErrorBody, "description": "too many wrong tokens from this client; wait"},
+}
+
+
 # ----- the app -----
 def _finite(x: Any) -> Any:
     return x if not isinstance(x, float) or math.isfinite(x) else None
@@ -278,7 +310,9 @@ def create_api(studio: Any) -> FastAPI:
     def get_guidance() -> dict[str, Any]:
         return state.guidance.to_dict()
 
-    @app.put("/api/guidance", response_model=Guidance, dependencies=[Depends(control)])
+    controlled = dict(dependencies=[Depends(control), Security(BEARER)], responses=CONTROL_RESPONSES)
+
+    @app.put("/api/guidance", response_model=Guidance, **controlled)
     def put_guidance(body: Guidance) -> dict[str, Any]:  # type: ignore[valid-type]
         """Replace the guided side's guidance; fields left out keep their current values."""
         merged = {**state.guidance.to_dict(), **body.model_dump(exclude_unset=True)}
@@ -289,7 +323,7 @@ def create_api(studio: Any) -> FastAPI:
         state.set_guidance(params)
         return params.to_dict()
 
-    @app.post("/api/instruction", dependencies=[Depends(control)])
+    @app.post("/api/instruction", **controlled)
     def instruction(body: Instruction) -> dict[str, Any]:
         from studio.language import ParseError
 
@@ -299,7 +333,7 @@ def create_api(studio: Any) -> FastAPI:
             raise HTTPException(422, str(exc)) from None
         return {**plan, "task": state.task, "instruction": body.text}
 
-    @app.post("/api/rollouts", dependencies=[Depends(control)])
+    @app.post("/api/rollouts", **controlled)
     def rollouts(body: RolloutCommand) -> dict[str, Any]:
         runner = studio.runner
         if body.action == "start":
