@@ -669,9 +669,9 @@ def read_episodes(path: str | Path, task: str, visual: str) -> tuple[list[dict[s
         info = store.info()
         if visual not in info["keys"]:
             hint = " (collect without --no-scene-cloud)" if visual == "scene_point_cloud" else ""
-            raise StoreError(f"{store.path} has no data/{visual}{hint}; it has {sorted(info['keys'])}")
+            raise StoreError(store.path, f"has no data/{visual}{hint}; it has {sorted(info['keys'])}")
         indices = [i for i, r in enumerate(store.records()) if r.get("task") == task]
         if not indices:
-            raise StoreError(f"{store.path} holds no episode of task {task!r}; it holds {info['tasks'] or 'no episodes'}")
+            raise StoreError(store.path, f"holds no episode of task {task!r}; it holds {info['tasks'] or 'no episodes'}")
         episodes = [store.episode(i, keys=[visual, STATE, ACTION]).data for i in indices]
     return episodes, indices, info

@@ -31,10 +31,8 @@ def read_episodes(path: str | Path, task: str, obs: str) -> tuple[list[dict[str,
     try:
         return read(path, task, VISUAL_KEYS[obs])
     except StoreError as exc:
-        message = str(exc)
-        if "has no data/" in message:
-            message = message.replace("; it has", f" for --obs {obs}; it has")
-        raise CliError(message) from None
+        problem = exc.problem.replace("; it has", f" for --obs {obs}; it has") if "has no data/" in exc.problem else exc.problem
+        raise CliError(f"{exc.path} {problem}") from None
 
 
 def resample_clouds(episodes: list[dict[str, Any]], key: str, n: int) -> list[dict[str, Any]]:
