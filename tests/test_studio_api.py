@@ -470,3 +470,18 @@ def test_openapi_documents_the_refusals_as_they_are_sent(http) -> None:
     garbled = http.put("/api/guidance", content=b"\xff\xfe{", headers={"Authorization": f"Bearer {TOKEN}",
                                                                        "Content-Type": "application/json"})
     assert garbled.status_code in (400, 422) and "detail" in garbled.json()
+
+
+def test_an_instruction_drives_the_scene(studio) -> None:
+    state = studio.state
+    state.set_task("pour")
+    assert "kettle" not in state.loop.envs[0].objects
+    plan = state.apply_plan("pour the bowl into the pan and keep away from the kettle")
+    assert plan["skill"] == "pour" and "kettle" in plan["obstacles"]
+    assert all(env.objects["kettle"].role == "obstacle" for env in state.loop.envs)
+    assert any("added a kettle" in c for c in plan["changes"])
+    # another task's skill: its scene is loaded
+    plan = state.apply_plan("sweep the pan with the brush")
+    assert plan["skill"] == "brush" and state.task == "brush"
+    assert any("switched to the brush scene" in c for c in plan["changes"])
+    state.set_task("pour")

@@ -23,9 +23,8 @@ from policy import GuidanceParams
 from studio.closed_loop import collisions_text
 from studio.web import guidance_panel
 from studio.web.training import TrainingJob
-from studio.web.state import SIDE_LABELS, SPEEDS
+from studio.web.state import OBSTACLE_CATEGORIES, SIDE_LABELS, SPEEDS
 
-OBSTACLE_CATEGORIES = ("box", "kettle", "mug", "bottle", "can", "cup", "block", "laptop")
 
 
 def _compare_name(params: GuidanceParams) -> str:
@@ -340,6 +339,7 @@ class Panels:
         if not plan:
             return "no instruction yet"
         warn = "".join(f"\n- ⚠ {w}" for w in plan["warnings"])
+        warn += "".join(f"\n- {c}" for c in plan.get("changes", []))
         return (f"**plan** skill `{plan['skill']}` · targets {', '.join(plan['targets'])} · "
                 f"obstacles {', '.join(plan['obstacles']) or 'none'} ({plan['source']}){warn}")
 

@@ -35,6 +35,26 @@ GUIDED_MODE = "project"
 # The obstacle each task's default scene shows (evaluation's obstacle for the task).
 SCENE_OBSTACLE = {"pour": "bottle", "brush": "kettle", "tape_to_drawer": "kettle"}
 SCENE_FROM_SEED = 40  # the evaluation's first blocked-path seed
+# What the panel and an instruction may add as an obstacle: the paper's five, then other clutter.
+OBSTACLE_CATEGORIES = ("bottle", "box", "kettle", "phone", "laptop", "mug", "can", "cup", "block")
+
+
+def _addable_obstacles(objects: list[dict]) -> list[dict]:
+    """The obstacle categories a scene could be given, as OBJECTS.json entries the parser may ground
+    an instruction's "keep away from the kettle" in (named by category; none already present)."""
+    have = {o["name"] for o in objects} | {o["category"] for o in objects}
+    return [{"name": c, "category": c, "color": "", "position": [0.5, 0.0, 0.0]}
+            for c in OBSTACLE_CATEGORIES if c not in have]
+
+
+def _task_scene_objects(task: str) -> list[dict]:
+    """OBJECTS.json of ``task``'s default scene (a throwaway env without rendering)."""
+    import sim
+
+    seed, obstacles = default_scene(task)
+    with sim.Env(task, render=False) as env:
+        env.reset(seed, obstacles=obstacles)
+        return env.objects_json()
 
 
 def default_scene(task: str) -> tuple[int, list[Any]]:
@@ -386,20 +406,44 @@ class StudioState:
 
     # ----- instruction -----
     def apply_plan(self, text: str) -> dict[str, Any]:
-        """Parse ``text`` for the current scene, mark its obstacles, and return the plan.
+        """Parse ``text``, let it drive the scene, mark its obstacles, and return the plan.
+
+        The instruction may name another task's skill (its scene is loaded: "brush the pan"
+        while pouring) and obstacles the scene does not hold yet (each named category is
+        added where the placement rule puts it: "keep away from the kettle"). The plan's
+        ``changes`` says what was changed, in words.
 
         Raises:
             studio.language.ParseError: the instruction cannot be carried out (message says why).
         """
-        from studio.language import parse
+        from studio.language import ParseError, parse
+        from studio.skills import SKILLS, get_skill
 
         with self.lock:
-            plan = parse(text, self.loop.envs[0].objects_json())
-            if plan.skill != self.task:
-                from studio.skills import get_skill
-
+            current = self.loop.envs[0].objects_json()
+            candidates = [(self.task, current)] + [(task, None) for task in dict.fromkeys(
+                s.task for s in SKILLS.values() if s.task != self.task)]
+            plan, first_error, task = None, None, self.task
+            for task, objects in candidates:
+                if objects is None:
+                    objects = _task_scene_objects(task)
+                try:
+                    plan = parse(text, objects + _addable_obstacles(objects))
+                    break
+                except ParseError as exc:
+                    first_error = first_error or exc
+            if plan is None:
+                raise first_error
+            changes = []
+            if get_skill(plan.skill).task != self.task:
                 self.set_task(get_skill(plan.skill).task)
-            self.plan, self.instruction = plan.to_dict(), text
+                changes.append(f"switched to the {self.task} scene (seed {self.seed})")
+            present = set(self.loop.envs[0].objects)
+            for name in plan.obstacles:
+                if name not in present:
+                    added = self.add_obstacle(name.split("_")[0])
+                    changes.append(f"added a {added} (placed by the slide rule)")
+            self.plan, self.instruction = {**plan.to_dict(), "changes": changes}, text
             self._reapply_plan_roles()
             self.loop.refresh_observations()
             self.version += 1
