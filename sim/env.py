@@ -499,8 +499,8 @@ class Env:
                 hit.add(name)
                 if b == grasped:
                     parts.add("grasped")
-                else:  # contact[3]: the robot's link (-1 base .. 7 flange: arm; the hand and fingers after)
-                    parts.update("gripper" if c[3] >= HAND_LINK else "arm" for c in contacts)
+                else:  # contact[3]: the robot's link (-1 the fixed base, 0 .. 7 the arm, the hand and fingers after)
+                    parts.update("base" if c[3] < 0 else "gripper" if c[3] >= HAND_LINK else "arm" for c in contacts)
         return hit, parts
 
     def min_clearance(self, max_distance: float = 1.0) -> float:

@@ -22,7 +22,9 @@ GRIPPER_CLOSED = 1.0
 
 # What can touch an obstacle: the arm's links (base to the flange), the hand and fingers, or the
 # grasped object. A collision is a contact of any of them.
-COLLISION_PARTS = ("arm", "gripper", "grasped")
+# What touched an obstacle: the arm's moving links, the hand and fingers, the held object, or the
+# robot's fixed base (which no motion can move away: an obstacle placed against it).
+COLLISION_PARTS = ("arm", "gripper", "grasped", "base")
 
 
 @dataclass

@@ -155,7 +155,7 @@ class SideFigures:
 
     step: int = 0
     collisions: int = 0  # control steps during which an obstacle was touched
-    collision_parts: dict[str, int] = field(default_factory=dict)  # the same, per part (arm, gripper, grasped)
+    collision_parts: dict[str, int] = field(default_factory=dict)  # the same, per part (sim.COLLISION_PARTS)
     min_clearance: float = math.inf  # metres, over the rollout so far
     clearance: float = math.inf  # metres, at the last step
     success: bool = False

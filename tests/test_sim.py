@@ -361,3 +361,15 @@ def test_automatic_obstacle_sits_on_the_path_clear_of_targets():
     # On the path: the scripted expert, blind to it, hits it on most scenes.
     hits = [run_episode(env, seed, obstacles=["kettle"]).collision_steps > 0 for seed in range(4)]
     assert sum(hits) >= 2
+
+
+def test_an_obstacle_against_the_fixed_base_is_counted_as_the_base_part() -> None:
+    from sim import ObstacleRequest
+
+    env = sim.Env("pour", render=False)
+    obs = env.reset(0, obstacles=[ObstacleRequest.parse("box", (0.12, 0.0))])  # against the base, far from the arm
+    hold = np.concatenate([obs.robot.ee_position, obs.robot.ee_rot6d, [0.0]])
+    _, info = env.step(hold)
+    assert info.colliding_parts == ["base"], "the robot's fixed base is its own part: no motion clears it"
+    assert env.collision_parts["base"] == 1 and env.collision_parts["arm"] == 0
+    env.close()
