@@ -223,3 +223,40 @@ def test_spacemouse_without_the_package_says_how_to_get_it(monkeypatch):
     with pytest.raises(DeviceUnavailable, match="pip install pyspacemouse"):
         SpaceMouse().connect()
     assert start_spacemouse(object()) is None  # type: ignore[arg-type]
+
+
+def test_an_idle_loop_stops_stepping_until_input_or_a_viewer_wants_it(tmp_path):
+    clock = Clock()
+    controller = TeleopController("reach_target", store_path=tmp_path / "{task}.zarr", durable=False, clock=clock)
+    try:
+        assert not controller.idle()  # just reset: awake for a while
+        clock.t += 10.0
+        assert controller.idle()  # nobody drives, records or watches: the loop would only burn a core
+        controller.gripper("toggle", source="keyboard")
+        assert not controller.idle()
+        clock.t += 10.0
+        controller.wanted = lambda: True  # the studio is in Collect mode
+        assert not controller.idle()
+        controller.wanted = None
+        controller.record("start")
+        assert not controller.idle()
+        controller.record("discard")
+        clock.t += 10.0
+        assert controller.idle()
+        controller.start()
+        before = controller.env.step_count
+        time.sleep(0.5)
+        assert controller.env.step_count == before, "an idle loop kept stepping the simulation"
+        controller.twist((0.5, 0, 0), (0, 0, 0), source="a")
+        assert _wait_for(lambda: controller.env.step_count > before), "input did not wake the loop"
+    finally:
+        controller.close()
+
+
+def _wait_for(cond, timeout: float = 10.0) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.02)
+    return False

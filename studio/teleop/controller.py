@@ -53,6 +53,7 @@ from studio.teleop.messages import (
 )
 
 DEFAULT_TARGET_EPISODES = 40  # demonstrations per task in the paper
+IDLE_AFTER_S = 3.0  # seconds without input after which the loop stops stepping (unless wanted or recording)
 STORE_NAME = "demos/{task}.zarr"  # under the data folder (studio/data_dir.py), never the current folder
 
 StateListener = Callable[[dict[str, Any]], None]
@@ -138,6 +139,8 @@ class TeleopController:
         self._durable = durable
         self._clock = clock
         self._lock = threading.RLock()  # simulator + recording
+        # Asked by the loop: does a viewer want the simulation stepped (the studio's Collect mode)?
+        self.wanted: Callable[[], bool] | None = None
         self._inputs = threading.Lock()  # operator input (held briefly)
         self._listeners: list[StateListener] = []
         self._thread: threading.Thread | None = None
@@ -190,6 +193,7 @@ class TeleopController:
         with self._inputs:
             self._twist = np.zeros(6)
             self._twist_time = -math.inf
+            self._input_time = self._clock()  # any input (and a reset) keeps the loop awake a while
             self._goal: tuple[np.ndarray, Rotation] | None = None
             self._gripper_closed = bool(self.env.robot.gripper_closed)
             self._owner: str | None = None
@@ -243,6 +247,7 @@ class TeleopController:
                 raise self._refused()
             self._goal = (pos, rot)
             self._twist = np.zeros(6)
+            self._input_time = self._clock()
 
     def gripper(self, command: str, *, source: str) -> None:
         """``open``, ``close`` or ``toggle`` the gripper command."""
@@ -252,6 +257,7 @@ class TeleopController:
         with self._inputs:
             self._gripper_closed = table[command](self._gripper_closed)
             self._sources.add(source)
+            self._input_time = self._clock()
 
     # Recording -------------------------------------------------------------------------
 
@@ -386,9 +392,21 @@ class TeleopController:
         self._thread.start()
         return self
 
+    def idle(self) -> bool:
+        """Whether nobody needs the simulation now: not recording, no input for a few seconds, and
+        no viewer asking for it (:attr:`wanted`). An idle loop stops stepping and rendering (a
+        studio nobody collects with cost 58% of a core)."""
+        with self._inputs:
+            recent = self._clock() - max(self._twist_time, self._input_time) < IDLE_AFTER_S or self._goal is not None
+        return not (recent or self._recorder is not None or (self.wanted is not None and self.wanted()))
+
     def _run(self) -> None:
         next_t = time.monotonic()
         while not self._stop.is_set():
+            if self.idle():
+                self._stop.wait(0.05)  # input, a recording or a viewer wakes it within 50 ms
+                next_t = time.monotonic()
+                continue
             self.tick()
             period = 1.0 / self.env.control_hz
             next_t += period

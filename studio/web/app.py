@@ -133,6 +133,8 @@ class Studio:
             self.server = viser.ViserServer(host=host, port=port, verbose=False)
             self.viser_port = int(self.server.get_port())  # returns once viser's server is listening
         self.teleop = self._make_teleop(task) if teleop else None
+        if self.teleop is not None:  # its loop steps only while someone collects
+            self.teleop.wanted = lambda: self.state.mode == "Collect"
         self.scene = Scene(self.server, self.state, self.runner, hz=scene_hz, teleop=self.teleop)
         self.panels = Panels(self.server, self)
         self.api = create_api(self)
