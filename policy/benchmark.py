@@ -119,6 +119,31 @@ def bench_policy(*, preset: str = "default", threads: int = 2, repeats_ddim: int
                         if spin is not None:
                             row["spinning"] = spin
                         results.append(row)
+            # mode project (beyond the paper): sampled unguided, then corrected; the obstacle cloud
+            # lies on the plan, so the correction runs, with 64 held points and 13 arm spheres
+            # (their inverse kinematics is the closed loop's and is not timed here)
+            arm = lambda i, plan: np.tile(np.array([[0.0, 0.0, 0.1 * k] for k in range(13)], np.float32),  # noqa: E731
+                                          (len(plan), 1, 1))
+            g = GuidanceParams(mode="project", scheduler=kind, steps=steps)
+            for batch in (1, 2):
+                obs, guidance = (obs1, g) if batch == 1 else (obs2, [g, None])
+                plan = model.sample(obs1, seed=0, denoiser=denoiser).actions[0, :, :3]
+                on_plan = (plan[rng.integers(0, len(plan), CLOUD_POINTS)] + rng.normal(0, 0.01, (CLOUD_POINTS, 3)))
+                blocking = np.repeat(on_plan[None].astype(np.float32), 2, axis=0)
+                iterations = []
+
+                def run() -> None:
+                    out = model.sample(obs, guidance=guidance, c_ob=c_ob, seed=0, denoiser=denoiser,
+                                       carried=held[:batch], obstacle_cloud=blocking[:batch], arm=arm)
+                    iterations.append(out.projection[0].iterations)
+
+                p50, p90 = _time(run, repeats)
+                row = {"backend": backend, "scheduler": kind, "steps": steps, "mode": "project", "batch": batch,
+                       "ms_p50": round(p50, 2), "ms_p90": round(p90, 2), "iterations_median": int(np.median(iterations)),
+                       "note": "arm spheres given; their IK runs in the closed loop"}
+                if spin is not None:
+                    row["spinning"] = spin
+                results.append(row)
     return {"threads": threads, "model": info, "results": results}
 
 
