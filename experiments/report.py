@@ -602,6 +602,7 @@ def last_step_pairs() -> str:
 
 # The project mode (issue 19, beyond the paper): (task, obstacle) of the 30-scene documents.
 PROJECT_SETTINGS = (("pour", "bottle"), ("brush", "kettle"), ("tape_to_drawer", "kettle"))
+PROJECT_MORE = (("pour", "phone"), ("pour", "box"), ("pour", "kettle"), ("tape_to_drawer", "bottle"))
 NO_OBSTACLE_SUCCESS = {"pour": "pour_success", "brush": "brush_success", "tape_to_drawer": "tape_to_drawer_success"}
 
 
@@ -618,10 +619,11 @@ def project_table() -> str:
     out.append("| task | obstacle | scenes | mode | success | collision-free | success and collision-free | "
                "contact steps by part | largest step, median (cm) |\n|---|---|---|---|---|---|---|---|---|")
     pairs = []
-    for t, o in PROJECT_SETTINGS:
+    for t, o in PROJECT_SETTINGS + PROJECT_MORE:
         doc = load(f"{t}_project_avoid_{o}")
         if not doc:
-            out.append(f"| {t} | {o} | | not run | | | | | |")
+            if (t, o) in PROJECT_SETTINGS:
+                out.append(f"| {t} | {o} | | not run | | | | | |")
             continue
         eps = doc["per_episode"]
         n = len(eps)

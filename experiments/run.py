@@ -313,6 +313,17 @@ def blocked_lists() -> list[tuple[str, str]]:
             for t, o, seeds in BLOCKED_LISTS]
 
 
+# The other obstacles with accepted blocked scenes, as many as the lists hold from seed 40
+# (pour/box 6 of 60 seeds, pour/kettle 2 of 60, tape_to_drawer/bottle 12 of 100, pour/laptop none).
+PROJECT_MORE = (("pour", "phone", 30), ("tape_to_drawer", "bottle", 12), ("pour", "box", 6), ("pour", "kettle", 2))
+
+
+def blocked_project_more() -> list[tuple[str, str]]:
+    return [(f"{t}_project_avoid_{o}", f"eval avoidance --task {t} --checkpoint studio/checkpoints/{t} --obstacle {o} "
+                                       f"--seed {BLOCKED_EVAL_SEED} --episodes {n} --modes none,clean,project --json")
+            for t, o, n in PROJECT_MORE]
+
+
 def blocked_project() -> list[tuple[str, str]]:
     cmds = []
     for t, o, placement in PROJECT_SETTINGS:
@@ -353,6 +364,7 @@ GROUPS = {
     "expert_styles": expert_styles,
     "blocked_lists": blocked_lists,
     "blocked_project": blocked_project,
+    "blocked_project_more": blocked_project_more,
 }
 
 
