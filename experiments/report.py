@@ -602,7 +602,8 @@ def last_step_pairs() -> str:
 
 # The project mode (issue 19, beyond the paper): (task, obstacle) of the 30-scene documents.
 PROJECT_SETTINGS = (("pour", "bottle"), ("brush", "kettle"), ("tape_to_drawer", "kettle"))
-PROJECT_MORE = (("pour", "phone"), ("pour", "box"), ("pour", "kettle"), ("tape_to_drawer", "bottle"))
+PROJECT_MORE = (("pour", "phone"), ("pour", "box"), ("pour", "kettle"), ("tape_to_drawer", "bottle"),
+                ("pour", "mesh_cone"), ("pour", "mesh_l_bracket"), ("pour", "mesh_capsule"))
 NO_OBSTACLE_SUCCESS = {"pour": "pour_success", "brush": "brush_success", "tape_to_drawer": "tape_to_drawer_success"}
 
 

@@ -324,6 +324,18 @@ def blocked_project_more() -> list[tuple[str, str]]:
             for t, o, n in PROJECT_MORE]
 
 
+# Obstacle meshes no test or earlier document used (experiments/meshes/, made with trimesh): a cone,
+# an L-shaped bracket and a standing capsule, 20-22 cm tall; the blocked-path rule accepts them live.
+UNSEEN_MESHES = ("cone", "l_bracket", "capsule")
+
+
+def unseen_meshes() -> list[tuple[str, str]]:
+    return [(f"pour_project_avoid_mesh_{m}", f"eval avoidance --task pour --checkpoint studio/checkpoints/pour "
+                                             f"--obstacle experiments/meshes/{m}.stl --seed {BLOCKED_EVAL_SEED} "
+                                             f"--episodes 10 --modes none,clean,project --json")
+            for m in UNSEEN_MESHES]
+
+
 def blocked_project() -> list[tuple[str, str]]:
     cmds = []
     for t, o, placement in PROJECT_SETTINGS:
@@ -365,6 +377,7 @@ GROUPS = {
     "blocked_lists": blocked_lists,
     "blocked_project": blocked_project,
     "blocked_project_more": blocked_project_more,
+    "unseen_meshes": unseen_meshes,
 }
 
 
