@@ -52,7 +52,7 @@ def test_linear_and_angular_speed_limits(rig):
     assert turn.as_rotvec() == pytest.approx([0, 0, 0.6], abs=1e-6)  # 1 s at 0.6 rad/s about z
     clock.t += 1.0
     for _ in range(5):
-        controller.tick()  # let the arm catch up (the last twist still drives its 200 ms first)
+        controller.tick()  # let the arm catch up (the last twist still drives its watchdog first)
     s2 = controller.state_message()
     assert s2["ee_target"][2] == pytest.approx(s2["ee_position"][2], abs=0.01)
 
@@ -70,15 +70,20 @@ def test_deadzone_and_rescaling(rig):
 
 def test_watchdog_stops_the_target_when_twists_stop(rig):
     controller, clock = rig
+    w, v = controller.limits.watchdog_s, controller.limits.max_linear
+    assert w * v <= 0.03, "the target coasts at most 3 cm at the speed limit"
     controller.reset(0)
+    controller.tick()
     controller.twist((1, 0, 0), (0, 0, 0), source="a")
-    clock.t += 0.1
+    x0 = controller.state_message()["ee_target"][0]
+    clock.t += w / 2
     controller.tick()
     x1 = controller.state_message()["ee_target"][0]
-    clock.t += 0.15  # 250 ms since the twist: this tick drives only to the 200 ms deadline
+    assert x1 - x0 == pytest.approx(v * w / 2, abs=1e-6)
+    clock.t += w  # 1.5 watchdogs since the twist: this tick drives only to the deadline
     controller.tick()
     x2 = controller.state_message()["ee_target"][0]
-    assert x2 - x1 == pytest.approx(0.1 * 0.25, abs=1e-6)  # 100 -> 200 ms at 0.25 m/s, not to 250 ms
+    assert x2 - x1 == pytest.approx(v * w / 2, abs=1e-6)  # to the deadline, not to now
     clock.t += 0.1
     controller.tick()
     assert controller.state_message()["ee_target"][0] == x2

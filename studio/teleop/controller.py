@@ -6,7 +6,7 @@ server-side SpaceMouse (:mod:`studio.teleop.devices`), and pose goals from the v
 The control loop (:meth:`TeleopController.start`, ``env.control_hz`` = 10 Hz) integrates
 them with speed limits (0.25 m/s, 0.6 rad/s, diffusion_policy's values), a deadzone, a
 leash that keeps the target near the measured grasp point, and a watchdog that stops the
-arm when twists stop for 200 ms. Each tick sends one action to ``sim.Env.step``: the
+arm when twists stop for 100 ms. Each tick sends one action to ``sim.Env.step``: the
 commanded target (position 3, rotation 6-D 6, gripper 1), the representation the scripted
 expert records, so teleop and scripted demos train the same policy.
 
@@ -16,7 +16,7 @@ atomically through :class:`demos.store.DemoStore` with source ``teleop``.
 
 Timeline of one tick (``dt = 1 / control_hz``)::
 
-    inputs ── read twist (stale > 200 ms -> zero) ── target += v * dt ── record (obs_t, a_t)
+    inputs ── read twist (stale > 100 ms -> zero) ── target += v * dt ── record (obs_t, a_t)
           ── env.step(a_t) -> obs_{t+1}, success ── snapshot state ── listeners (viser)
 
 Threads: the 10 Hz loop, viser callbacks and the FastAPI WebSocket call in concurrently.
@@ -68,7 +68,7 @@ class TeleopLimits:
     max_angular: float = 0.6  # rad/s
     # Input shaping.
     deadzone: float = 0.05  # components below this are zero; the rest rescale to [0, 1]
-    watchdog_s: float = 0.2  # no twist for this long -> the arm stops
+    watchdog_s: float = 0.1  # no twist for this long -> the arm stops (2.5 cm at the speed limit)
     leash: float = 0.10  # metres the commanded target may lead the measured grasp point
     # One driver at a time: another source may take over after the driver idles this long.
     lease_s: float = 1.0
@@ -217,7 +217,7 @@ class TeleopController:
         )
 
     def twist(self, linear: Any, angular: Any, *, source: str) -> None:
-        """Command a normalised twist (components in [-1, 1]) for the next 200 ms."""
+        """Command a normalised twist (components in [-1, 1]) for the next 100 ms (the watchdog)."""
         v = _shape(np.concatenate([np.asarray(linear, float), np.asarray(angular, float)]), self.limits.deadzone)
         for part in (v[:3], v[3:]):  # the limits bound the speed, not each axis: a diagonal is no faster
             norm = float(np.linalg.norm(part))
