@@ -96,3 +96,24 @@ def test_the_studio_runs_the_shipped_checkpoint_by_default(task):
     finally:
         for env in state.loop.envs:
             env.close()
+
+
+@pytest.mark.slow
+def test_the_project_mode_clears_the_blocked_pour_scenes_that_unguided_hits():
+    """Four listed blocked-path pour scenes (the bottle on the bowl's way): the unguided policy
+    touches the bottle in each (the scenes are accepted only if the expert does), the project mode
+    keeps clear. Measured on 30 such scenes (docs/results.md section 9): project collision-free
+    30/30 and successful 23/30, unguided collision-free 0/30; a correct build fails these bounds
+    with p < 0.01."""
+    from studio.evaluation import EvalSpec, blocked_spec, default_checkpoint, run_episodes
+
+    spec = EvalSpec(task="pour", checkpoint=str(default_checkpoint("pour")), modes=("none", "project"),
+                    guidance=({}, {}))
+    spec, seeds, _ = blocked_spec(spec, "bottle", 40, 4)
+    pairs = run_episodes(spec, seeds)
+    unguided, project = [p[0] for p in pairs], [p[1] for p in pairs]
+    summary = (f"seeds {seeds}: collision-free {sum(r['collision_free'] for r in unguided)} unguided, "
+               f"{sum(r['collision_free'] for r in project)} project; project successes {sum(r['success'] for r in project)}")
+    assert sum(r["collision_free"] for r in project) >= 3, summary
+    assert sum(r["collision_free"] for r in project) > sum(r["collision_free"] for r in unguided), summary
+    assert sum(r["success"] for r in project) >= 1, summary
