@@ -485,3 +485,11 @@ def test_an_instruction_drives_the_scene(studio) -> None:
     assert plan["skill"] == "brush" and state.task == "brush"
     assert any("switched to the brush scene" in c for c in plan["changes"])
     state.set_task("pour")
+
+
+def test_the_api_docs_load_without_a_network(http) -> None:
+    page = http.get("/docs")
+    assert page.status_code == 200 and "swagger-ui-bundle.js" in page.text
+    assert "cdn." not in page.text and "https://" not in page.text, "the docs page fetches from the network"
+    assert http.get("/docs-assets/swagger-ui-bundle.js").status_code == 200
+    assert http.get("/docs-assets/swagger-ui.css").status_code == 200

@@ -239,10 +239,27 @@ def _finite(x: Any) -> Any:
     return x if not isinstance(x, float) or math.isfinite(x) else None
 
 
+def _local_docs(app: FastAPI) -> None:
+    """``/docs``: Swagger UI from the swagger-ui-bundle package, not a CDN (FastAPI's default page
+    loads its script from the network and stays blank on a machine without one)."""
+    from fastapi.openapi.docs import get_swagger_ui_html
+    from fastapi.staticfiles import StaticFiles
+    from swagger_ui_bundle import swagger_ui_path
+
+    app.mount("/docs-assets", StaticFiles(directory=swagger_ui_path), name="docs-assets")
+
+    @app.get("/docs", include_in_schema=False)
+    def docs() -> HTMLResponse:
+        return get_swagger_ui_html(openapi_url="/openapi.json", title="Lan-o3dp Studio API",
+                                   swagger_js_url="/docs-assets/swagger-ui-bundle.js",
+                                   swagger_css_url="/docs-assets/swagger-ui.css", swagger_favicon_url="")
+
+
 def create_api(studio: Any) -> FastAPI:
     """The FastAPI app over a running :class:`studio.web.app.Studio` (state, runner, token)."""
-    app = FastAPI(title="Lan-o3dp Studio", version="0.1.0",
+    app = FastAPI(title="Lan-o3dp Studio", version="0.1.0", docs_url=None, redoc_url=None,
                   description="Language-guided object-centric diffusion policy: live guided vs unguided rollouts.")
+    _local_docs(app)
     state = studio.state
     check_token = studio.check_token
     limiter = FailureLimiter()
