@@ -131,6 +131,37 @@ class SampleResult:
     projection: list[Projection | None] = field(default_factory=list)
 
 
+@dataclass
+class _Members:
+    """The batch members' guidance of one :meth:`DiffusionPolicyModel.sample` call, as tensors.
+
+    ``c_ob (B, 3)``, ``held (B, J, 3)`` (end-effector frame, zero rows for members that measure
+    the hand alone) and ``cloud (B, K, 3)`` are None when no member needs them; the rest are
+    ``(B,)`` per-member values and flags.
+    """
+
+    params: list[GuidanceParams]
+    c_ob: torch.Tensor | None
+    held: torch.Tensor | None
+    cloud: torch.Tensor | None
+    per_wp: torch.Tensor
+    q_star: torch.Tensor
+    xy_only: torch.Tensor
+    rho: torch.Tensor
+    clip: torch.Tensor
+    clean: torch.Tensor
+    noisy: torch.Tensor
+    exact: torch.Tensor
+
+    def body(self, rot6d: torch.Tensor) -> torch.Tensor | None:
+        """The held points' world offsets on a trajectory with rotations ``rot6d (B, Ta, 6)``."""
+        return None if self.held is None else body_offsets(rot6d, self.held)
+
+    def c_ob_on(self, positions: torch.Tensor, body: torch.Tensor | None) -> torch.Tensor:
+        """The ``C_ob`` the cost measures ``positions (B, Ta, 3)`` against (see :func:`_c_ob_on`)."""
+        return _c_ob_on(positions, self.c_ob, self.cloud, self.per_wp, self.xy_only, body)
+
+
 class DiffusionPolicyModel(nn.Module):
     """Encoder + FiLM U-Net + normalisers; ``compute_loss`` for training, ``sample`` for inference."""
 
@@ -287,112 +318,77 @@ class DiffusionPolicyModel(nn.Module):
             with torch.no_grad():
                 cond = self.encode_obs(obs)
         b = cond.shape[0]
-        params = self._member_guidance(guidance, b)
-        kind, steps = params[0].scheduler, params[0].steps
-        scheduler = self.scheduler(kind, steps)
-        c_ob_t = self._member_c_ob(c_ob, b, params)
-        held = self._member_carried(carried, b, params)
-        cloud, per_wp = self._member_cloud(obstacle_cloud, b, params)
+        m = self._members(guidance, b, c_ob, carried, obstacle_cloud)
+        scheduler = self.scheduler(m.params[0].scheduler, m.params[0].steps)
         gens = self._generators(seed, b)
-
         norm = self.action_normalizer
-        s = norm.half_range  # (Da,)
-        q_star = torch.tensor([p.q_star for p in params])
-        xy_only = torch.tensor([p.xy_only for p in params])
-        rho = torch.tensor([p.rho for p in params])
-        clip = torch.tensor([p.clip if p.clip is not None else float("inf") for p in params])
-        is_clean = torch.tensor([p.mode == "clean" for p in params])
-        is_noisy = torch.tensor([p.mode == "noisy" for p in params])
-        exact = torch.tensor([p.mode == "clean" and p.grad == "exact" for p in params])
         net = denoiser if denoiser is not None else self.unet
 
-        shape = (b, cfg.horizon, cfg.action_dim)
-        a_k = torch.cat([torch.randn((1, *shape[1:]), generator=g) for g in gens])  # A_T, (B, Ta, Da)
+        a_k = torch.cat([torch.randn((1, cfg.horizon, cfg.action_dim), generator=g) for g in gens])  # A_T
         timesteps = [int(t) for t in scheduler.timesteps]
-        hist_ak, hist_a0, hist_cost, hist_guided = [], [], [], []
+        hist: list[tuple[np.ndarray, ...]] = []
         for i, t in enumerate(timesteps):
             if cancel is not None and cancel():
                 raise InferenceCancelled(f"cancelled before denoising step {i} of {len(timesteps)}")
-            guided = torch.tensor([p.guides_step(i, len(timesteps)) for p in params])
-            any_guided = bool(guided.any())
-            need_graph = bool((guided & exact).any())
+            guided = torch.tensor([p.guides_step(i, len(timesteps)) for p in m.params])
+            need_graph = bool((guided & m.exact).any())
             t_batch = torch.full((b,), t, dtype=torch.long)
-            # 1. predict
-            if need_graph:
-                a_in = a_k.detach().requires_grad_(True)
-                with torch.enable_grad():
-                    out = self.unet(a_in, t_batch, cond)
-                    x0 = self.clean_estimate(a_in, out, t)
-            else:
-                a_in = a_k
-                with torch.no_grad():
-                    out = net(a_k, t_batch, cond)
-                    # the scheduler forms its own estimate: ours only feeds guidance and history
-                    x0 = self.clean_estimate(a_k, out, t) if any_guided or return_history else None
-            # 2. clean estimate in world units, and its cost
+            # 1. predict (with the network's graph when an exact-gradient member is guided now)
+            a_in = a_k.detach().requires_grad_(True) if need_graph else a_k
+            with torch.set_grad_enabled(need_graph):
+                out = (self.unet if need_graph else net)(a_in, t_batch, cond)
+                # the scheduler forms its own estimate: ours only feeds guidance and history
+                x0 = self.clean_estimate(a_in, out, t) if bool(guided.any()) or return_history else None
+            # 2. the clean estimate in world units, and what the cost measures on it (the held
+            # points' world offsets and C_ob), once for the gradient and the history
             x0_world = norm.unnormalize(x0.detach()) if x0 is not None else None
+            on_clean = None
+            if m.c_ob is not None and (return_history or bool((guided & m.clean).any())):
+                body = m.body(x0_world[..., 3:9])
+                on_clean = (body, m.c_ob_on(x0_world[..., :3], body))
             # 3. scheduler step (each member's z from its own generator)
             with torch.no_grad():
                 a_prev = scheduler.step(out.detach(), t, a_k.detach(), generator=gens).prev_sample
-            # what the cost measures on the clean estimate, once for the gradient and the history:
-            # the held points' world offsets and each waypoint's C_ob
-            on_clean = None
-            if c_ob_t is not None and (return_history or bool((guided & is_clean).any())):
-                body = None if held is None else body_offsets(x0_world[..., 3:9], held)
-                on_clean = (body, _c_ob_on(x0_world[..., :3], c_ob_t, cloud, per_wp, xy_only, body))
-            # 4. guidance
-            if any_guided:
-                g = self._guidance_gradient(
-                    a_k, x0, x0_world, a_in if need_graph else None, t, c_ob_t, q_star, xy_only,
-                    guided & is_noisy, guided & is_clean & ~exact, guided & exact, held, cloud, per_wp, on_clean,
-                )
-                g = clip_per_waypoint(g, clip) * (rho * guided.to(g.dtype))[:, None, None]
-                a_prev = a_prev - g / s  # a world displacement of -rho * g per waypoint
+            # 4. guide: a world displacement of -rho * g per waypoint
+            if bool(guided.any()):
+                g = self._guidance_gradient(m, guided, a_k, x0, x0_world, a_in if need_graph else None, t, on_clean)
+                g = clip_per_waypoint(g, m.clip) * (m.rho * guided.to(g.dtype))[:, None, None]
+                a_prev = a_prev - g / norm.half_range
             if return_history:
-                hist_ak.append(norm.unnormalize(a_k.detach()).numpy())
-                hist_a0.append(x0_world.numpy())
-                if on_clean is None:
-                    hist_cost.append(np.full(b, np.nan))
-                else:
-                    body, c = on_clean
-                    hist_cost.append(hinge_cost(x0_world[..., :3], c, q_star, xy_only, body).numpy())
-                hist_guided.append(guided.numpy())
+                cost = np.full(b, np.nan) if on_clean is None else hinge_cost(
+                    x0_world[..., :3], on_clean[1], m.q_star, m.xy_only, on_clean[0]).numpy()
+                hist.append((norm.unnormalize(a_k.detach()).numpy(), x0_world.numpy(), cost, guided.numpy()))
             a_k = a_prev.detach()
 
+        # 5. the project members' plans moved out of their margins
         actions = norm.unnormalize(a_k).numpy()
         sampled = actions
         projections: list[Projection | None] = [None] * b
-        if any(p.projects for p in params) and cloud is not None:
+        if any(p.projects for p in m.params) and m.cloud is not None:
             sampled = actions.copy()
-            actions, projections = self._project(actions, params, cloud, held, arm, sides, anchors)
+            actions, projections = self._project(actions, m, arm, sides, anchors)
         history = None
         if return_history:
-            history = SampleHistory(
-                timesteps=np.asarray(timesteps),
-                a_k=np.stack(hist_ak),
-                a0=np.stack(hist_a0),
-                cost=np.stack(hist_cost),
-                guided=np.stack(hist_guided),
-                guidance=[p.to_dict() for p in params],
-                c_ob=None if c_ob_t is None else c_ob_t.numpy(),
-            )
+            a_ks, a0s, costs, guideds = (np.stack(x) for x in zip(*hist))
+            history = SampleHistory(timesteps=np.asarray(timesteps), a_k=a_ks, a0=a0s, cost=costs, guided=guideds,
+                                    guidance=[p.to_dict() for p in m.params],
+                                    c_ob=None if m.c_ob is None else m.c_ob.numpy())
         return SampleResult(actions=actions, history=history, sampled=sampled, projection=projections)
 
-    def _project(self, actions: np.ndarray, params: list[GuidanceParams], cloud: torch.Tensor,
-                 held: torch.Tensor | None, arm: ArmSpheres | None, sides: Sequence[Any] | None,
+    def _project(self, actions: np.ndarray, m: "_Members", arm: ArmSpheres | None, sides: Sequence[Any] | None,
                  anchors: np.ndarray | None) -> tuple[np.ndarray, list[Projection | None]]:
         """Each ``project`` member's plan moved out of its margin (:func:`policy.projection.project`)."""
         cfg = self.config
         out = actions.copy()
-        found: list[Projection | None] = [None] * len(params)
-        for i, p in enumerate(params):
+        found: list[Projection | None] = [None] * len(m.params)
+        for i, p in enumerate(m.params):
             if not p.projects:
                 continue
-            pts = np.zeros((0, 3), np.float32) if held is None else held[i].numpy()
+            pts = np.zeros((0, 3), np.float32) if m.held is None else m.held[i].numpy()
             pts = pts[np.abs(pts).sum(axis=1) > 0]  # the zero rows pad members that hold less
             spheres = arm(i, actions[i]) if (arm is not None and p.arm) else None
             found[i] = project(
-                actions[i], cloud[i].numpy(), Bodies(held=pts, arm=spheres), margin=p.margin, smooth=p.smooth,
+                actions[i], m.cloud[i].numpy(), Bodies(held=pts, arm=spheres), margin=p.margin, smooth=p.smooth,
                 start=cfg.n_obs_steps - 1, n_execute=p.execute or cfg.n_action_steps,
                 side=None if sides is None else sides[i], hysteresis=p.hysteresis,
                 anchor=None if anchors is None else anchors[i])
@@ -401,46 +397,40 @@ class DiffusionPolicyModel(nn.Module):
 
     def _guidance_gradient(
         self,
+        m: "_Members",
+        guided: torch.Tensor,
         a_k: torch.Tensor,
         x0: torch.Tensor,
         x0_world: torch.Tensor,
         a_in: torch.Tensor | None,
         t: int,
-        c_ob: torch.Tensor,
-        q_star: torch.Tensor,
-        xy_only: torch.Tensor,
-        noisy: torch.Tensor,
-        cheap: torch.Tensor,
-        exact: torch.Tensor,
-        held: torch.Tensor | None = None,
-        cloud: torch.Tensor | None = None,
-        per_wp: torch.Tensor | None = None,
-        on_clean: tuple[torch.Tensor | None, torch.Tensor] | None = None,
+        on_clean: tuple[torch.Tensor | None, torch.Tensor] | None,
     ) -> torch.Tensor:
-        """``grad_{A_k} D`` in world units, ``(B, Ta, Da)``, for the members flagged in each mode.
+        """``grad_{A_k} D`` in world units, ``(B, Ta, Da)``, for the members ``guided`` at this step.
 
         noisy: D on A_k itself (J = I). clean/cheap: D on A_0|k with the network's Jacobian
         skipped (1/sqrt(abar_k) for epsilon, identity for sample). clean/exact: autograd
-        through the network; the world-frame gradient is ``s^-1 J^T s dD/da`` (s = half-range),
-        kept on the position dimensions (the rotation and gripper ones stay zero in every mode).
-        ``held (B, J, 3)``: carried points (end-effector frame), turned by each waypoint's own
-        rotation on the trajectory the cost is measured on. ``cloud (B, K, 3)``: obstacle points
-        for the members flagged ``per_wp``, whose waypoints each take their nearest one as ``C_ob``
-        on that same trajectory. ``on_clean``: the held offsets and ``C_ob`` already found on
-        ``A_0|k`` (needed when a clean member is flagged).
+        through the network (``a_in`` holds its graph); the world-frame gradient is
+        ``s^-1 J^T s dD/da`` (s = half-range), kept on the position dimensions (the rotation and
+        gripper ones stay zero in every mode). The held points are turned by each waypoint's own
+        rotation on the trajectory the cost is measured on, and ``per_waypoint`` members take each
+        waypoint's nearest obstacle point on that same trajectory. ``on_clean``: the held offsets
+        and ``C_ob`` already found on ``A_0|k`` (needed when a clean member is guided).
         """
         norm = self.action_normalizer
         s = norm.half_range
+        noisy, exact = guided & m.noisy, guided & m.exact
+        cheap = guided & m.clean & ~m.exact
         g = torch.zeros_like(a_k)
         if bool(noisy.any()):
             a_world = norm.unnormalize(a_k.detach())
-            body = None if held is None else body_offsets(a_world[..., 3:9], held)
-            c = _c_ob_on(a_world[..., :3], c_ob, cloud, per_wp, xy_only, body)
-            g_noisy = hinge_cost_grad(a_world[..., :3], c, q_star, xy_only, body)
+            body = m.body(a_world[..., 3:9])
+            c = m.c_ob_on(a_world[..., :3], body)
+            g_noisy = hinge_cost_grad(a_world[..., :3], c, m.q_star, m.xy_only, body)
             g[..., :3] = torch.where(noisy[:, None, None], g_noisy, g[..., :3])
         if bool((cheap | exact).any()):
             body, c = on_clean
-            g_clean = hinge_cost_grad(x0_world[..., :3], c, q_star, xy_only, body)
+            g_clean = hinge_cost_grad(x0_world[..., :3], c, m.q_star, m.xy_only, body)
             if bool(cheap.any()):
                 factor = 1.0
                 if self.config.prediction_type == "epsilon":
@@ -455,6 +445,18 @@ class DiffusionPolicyModel(nn.Module):
                 # one for pour's narrowest rotation dimension) and turn the hand instead.
                 g[..., :3] = torch.where(exact[:, None, None], vjp[..., :3] / s[:3], g[..., :3])
         return g
+
+    def _members(self, guidance: Any, b: int, c_ob: Any, carried: Any, cloud: Any) -> "_Members":
+        """Every member's guidance and inputs, checked and batched once per :meth:`sample` call."""
+        params = self._member_guidance(guidance, b)
+        per_wp_cloud, per_wp = self._member_cloud(cloud, b, params)
+        flags = lambda f: torch.tensor([f(p) for p in params])  # noqa: E731
+        return _Members(
+            params=params, c_ob=self._member_c_ob(c_ob, b, params), held=self._member_carried(carried, b, params),
+            cloud=per_wp_cloud, per_wp=per_wp, q_star=flags(lambda p: p.q_star), xy_only=flags(lambda p: p.xy_only),
+            rho=flags(lambda p: p.rho), clip=flags(lambda p: p.clip if p.clip is not None else float("inf")),
+            clean=flags(lambda p: p.mode == "clean"), noisy=flags(lambda p: p.mode == "noisy"),
+            exact=flags(lambda p: p.mode == "clean" and p.grad == "exact"))
 
     # ----- helpers of sample -----
     def _member_guidance(self, guidance: Any, b: int) -> list[GuidanceParams]:
