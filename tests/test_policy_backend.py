@@ -8,15 +8,10 @@ import torch
 
 from policy import GuidanceParams, build_model
 from policy.backends import OnnxDenoiser, make_denoiser
-from test_policy_model import make_episodes, obs_batch, small_config
+from tests._policy_data import make_episodes, obs_batch, small_config
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")

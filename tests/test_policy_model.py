@@ -28,13 +28,7 @@ from policy.unet import ConditionalUnet1D
 from tests._policy_data import N, make_episodes, obs_batch, small_config
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    """Two shared cores: one intra-op thread avoids oversubscription (10x slower under load)."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.mark.parametrize("encoder", [MLPResidualEncoder, DP3Encoder, PointNetEncoder])
