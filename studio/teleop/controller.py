@@ -142,7 +142,9 @@ class TeleopController:
         # Asked by the loop: does a viewer want the simulation stepped (the studio's Collect mode)?
         self.wanted: Callable[[], bool] | None = None
         self._inputs = threading.Lock()  # operator input (held briefly)
-        self._listeners: list[StateListener] = []
+        # (owner, listener): a departing viewer's listeners go with it (remove_listeners)
+        self._listeners: list[tuple[object, StateListener]] = []
+        self._listeners_lock = threading.Lock()
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self.env: Any = None
@@ -376,7 +378,7 @@ class TeleopController:
             if rec is not None and len(rec) >= self.max_episode_steps:
                 self._problem = f"episode reached {self.max_episode_steps} steps; save or discard it"
             state = self._publish(moving=moving)
-        for fn in list(self._listeners):
+        for _, fn in self._listeners:  # replaced, never mutated: a snapshot to iterate
             try:
                 fn(state)
             except Exception:  # a broken view must not stop the arm
@@ -437,9 +439,20 @@ class TeleopController:
 
     # State -----------------------------------------------------------------------------
 
-    def add_listener(self, fn: StateListener) -> None:
-        """Call ``fn(state)`` after every tick (on the loop's thread; keep it short)."""
-        self._listeners.append(fn)
+    def add_listener(self, fn: StateListener, *, owner: object = None) -> None:
+        """Call ``fn(state)`` after every tick (on the loop's thread; keep it short).
+
+        ``owner`` tags it for :meth:`remove_listeners` (e.g. the viewer whose panel it updates)."""
+        with self._listeners_lock:
+            self._listeners = [*self._listeners, (owner, fn)]
+
+    def remove_listeners(self, owner: object) -> int:
+        """Stop calling the listeners added with ``owner``; returns how many there were."""
+        with self._listeners_lock:
+            kept = [(o, fn) for o, fn in self._listeners if o is None or o != owner]
+            removed = len(self._listeners) - len(kept)
+            self._listeners = kept
+        return removed
 
     def _publish(self, *, moving: bool | None = None) -> dict[str, Any]:
         robot = self._obs.robot

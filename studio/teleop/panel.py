@@ -65,13 +65,15 @@ def status_markdown(state: dict[str, Any]) -> str:
     return "  \n".join(lines)
 
 
-def add_teleop_panel(gui: Any, controller: "TeleopController", *, allowed: Allowed | None = None) -> None:
+def add_teleop_panel(gui: Any, controller: "TeleopController", *, allowed: Allowed | None = None,
+                     owner: object = None) -> None:
     """Add the teleoperation folder to ``gui`` (a token-holding client's ``client.gui``).
 
     Args:
         gui: a viser GUI API.
         controller: the studio's teleop controller.
         allowed: checked on every callback with the event's client; False ignores the event.
+        owner: tags the status listener (``controller.remove_listeners(owner)`` when the client leaves).
     """
     source = f"gui:{id(gui):x}"
 
@@ -114,7 +116,7 @@ def add_teleop_panel(gui: Any, controller: "TeleopController", *, allowed: Allow
             shown[0] = text
             status.content = text
 
-    controller.add_listener(refresh)
+    controller.add_listener(refresh, owner=owner)
 
 
 def add_ee_gizmo(
@@ -124,10 +126,13 @@ def add_ee_gizmo(
     allowed: Allowed | None = None,
     name: str = "/teleop/ee_target",
     scale: float = 0.15,
+    owner: object = None,
 ) -> Any:
     """Add transform controls on the end-effector target; dragging them drives the arm.
 
-    Returns the transform-controls handle.
+    ``owner`` tags the listener that makes the gizmo follow the target between drags
+    (``controller.remove_listeners(owner)`` when the client leaves). Returns the
+    transform-controls handle.
     """
     state = controller.state_message()
     x, y, z, w = state["ee_quaternion"]
@@ -157,5 +162,5 @@ def add_ee_gizmo(
         if np.abs(np.dot(np.asarray(gizmo.wxyz), (qw, qx, qy, qz))) < 0.99999:
             gizmo.wxyz = (qw, qx, qy, qz)
 
-    controller.add_listener(follow)
+    controller.add_listener(follow, owner=owner)
     return gizmo

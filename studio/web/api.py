@@ -438,8 +438,53 @@ COLLECT_PAGE = """<!doctype html>
 <html lang="en"><head><meta charset="utf-8"><title>Lan-o3dp Studio: collect</title>
 <style>html,body{margin:0;height:100%;font-family:sans-serif}body{display:flex}
 #view{flex:3;border:0;height:100%}#device{flex:1;min-width:320px;border:0;border-left:1px solid #ccc;height:100%}</style>
+<script>
+// /collect?token=T: the tab keeps the token for the device frame (same origin, same session
+// storage) and the address bar, history and screenshots lose it: typed once, or not at all.
+(function () {
+  const params = new URLSearchParams(location.search);
+  const token = params.get("token");
+  if (token) {
+    sessionStorage.setItem("lan-o3dp-token", token);
+    params.delete("token");
+    const rest = params.toString();
+    history.replaceState(null, "", location.pathname + (rest ? "?" + rest : "") + location.hash);
+  }
+})();
+</script>
 </head><body>
 <iframe id="view" src="{VIEW}" title="3-D view"></iframe>
 <iframe id="device" src="{DEVICE}" title="teleop devices" allow="hid; gamepad"></iframe>
+<script>
+// Teleop keys pressed while the 3-D view has focus drive the arm, not viser's camera: caught
+// in the view frame's capture phase (before viser's handlers) and handed to the device frame,
+// whose own key map (LanTeleop.KEY_MAP / KEY_ACTIONS) decides what they do. Typing in the
+// view's panel (the token box, a number) is left alone.
+(function () {
+  const view = document.getElementById("view"), device = document.getElementById("device");
+  const typing = (t) => t && (/^(INPUT|TEXTAREA|SELECT)$/.test(t.tagName) || t.isContentEditable);
+  function teleopKeys() {
+    const api = device.contentWindow && device.contentWindow.LanTeleop;
+    if (!api) return null;
+    return new Set([...Object.keys(api.KEY_MAP), ...Object.keys(api.KEY_ACTIONS), "ShiftLeft", "ShiftRight"]);
+  }
+  function hook() {
+    const win = view.contentWindow;
+    const forward = (ev) => {
+      const keys = teleopKeys();
+      if (!keys || !keys.has(ev.code) || typing(ev.target)) return;
+      ev.preventDefault();
+      ev.stopImmediatePropagation();
+      device.contentWindow.dispatchEvent(new device.contentWindow.KeyboardEvent(ev.type, {
+        code: ev.code, key: ev.key, repeat: ev.repeat, shiftKey: ev.shiftKey }));
+    };
+    win.addEventListener("keydown", forward, true);
+    win.addEventListener("keyup", forward, true);
+    // a key released after the view lost focus must not keep the arm going
+    win.addEventListener("blur", () => device.contentWindow.dispatchEvent(new Event("blur")));
+  }
+  view.addEventListener("load", hook);
+})();
+</script>
 </body></html>
 """

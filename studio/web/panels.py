@@ -39,6 +39,8 @@ class _ClientPanel:
         self.authorised = False
         self.controls: dict[str, Any] = {}
         self.guidance: dict[str, Any] = {}  # schema field -> its control (studio.web.guidance_panel)
+        self.ee_gizmo: Any = None  # the teleop target's transform controls (token holders, Collect mode)
+        self.listener_owner = f"viser-client:{client.client_id}"  # tags its teleop listeners
         gui = client.gui
         gui.configure_theme(control_width="large", show_logo=False, dark_mode=False, show_share_button=False)
         self.header = gui.add_markdown(owner.header_text())
@@ -124,12 +126,18 @@ class _ClientPanel:
         teleop = studio.teleop
         if teleop is not None:
             try:
-                from studio.teleop.panel import add_teleop_panel
-
-                add_teleop_panel(gui, teleop, allowed=lambda client: client is not None
-                                 and client.client_id == self.client.client_id and self.authorised)
+                from studio.teleop.panel import add_ee_gizmo, add_teleop_panel
             except ImportError:
-                pass
+                return
+
+            def allowed(client: Any) -> bool:
+                return client is not None and client.client_id == self.client.client_id and self.authorised
+
+            add_teleop_panel(gui, teleop, allowed=allowed, owner=self.listener_owner)
+            # In this client's scene only (a viewer never gets it), over the teleop simulation,
+            # shown while collecting (refresh keeps it in step with the mode).
+            self.ee_gizmo = add_ee_gizmo(self.client.scene, teleop, allowed=allowed, owner=self.listener_owner)
+            self.ee_gizmo.visible = state.mode == "Collect"
 
     def _guidance_controls(self) -> None:
         gui, c = self.client.gui, self.controls
@@ -231,6 +239,8 @@ class _ClientPanel:
         if mode == "Collect":
             studio.runner.pause()
         studio.scene.set_mode(mode)
+        if self.ee_gizmo is not None:
+            self.ee_gizmo.visible = mode == "Collect"
 
     def _on_instruction(self, event: Any) -> None:
         from studio.language import ParseError
@@ -277,6 +287,10 @@ class _ClientPanel:
         if self.authorised:
             self.controls["plan"].content = plan
             self.controls["train_status"].content = train
+        if self.ee_gizmo is not None:
+            collecting = self.owner.studio.state.mode == "Collect"
+            if self.ee_gizmo.visible != collecting:
+                self.ee_gizmo.visible = collecting
 
 
 class Panels:
@@ -303,7 +317,9 @@ class Panels:
 
     def _disconnect(self, client: Any) -> None:
         with self._lock:
-            self.clients.pop(client.client_id, None)
+            panel = self.clients.pop(client.client_id, None)
+        if panel is not None and self.studio.teleop is not None:  # its teleop panel and gizmo stop updating
+            self.studio.teleop.remove_listeners(panel.listener_owner)
 
     def close(self) -> None:
         self._stop.set()
