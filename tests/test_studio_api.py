@@ -69,10 +69,12 @@ def test_read_endpoints_answer_viewers(http, studio) -> None:
 ])
 def test_state_changing_calls_need_the_token(http, studio, method, path, body) -> None:
     before = http.get("/api/rollouts/state").json()
-    for headers in ({}, {"Authorization": "Bearer wrong"}, {"Authorization": TOKEN}):
+    for headers, code in (({}, 401), ({"Authorization": TOKEN}, 401), ({"Authorization": "Bearer wrong"}, 403)):
         r = getattr(http, method)(path, json=body, headers=headers)
-        assert r.status_code == 403, (path, headers, r.text)
+        assert r.status_code == code, (path, headers, r.text)
         assert "token" in r.json()["detail"]
+        if code == 401:  # no bearer token at all: say which scheme would do
+            assert r.headers["www-authenticate"] == "Bearer"
     after = http.get("/api/rollouts/state").json()
     assert after["seed"] == before["seed"] and after["sides"][0]["guidance"] == before["sides"][0]["guidance"]
     assert studio.runner.running is False
@@ -138,6 +140,8 @@ def test_instruction_gives_the_plan_and_bad_text_a_message(http, studio) -> None
     assert plan["skill"] == "pour" and plan["targets"] == ["bowl", "pan"] and "box" in plan["obstacles"]
     bad = http.post("/api/instruction", json={"text": "fly me to the moon"}, headers=AUTH)
     assert bad.status_code == 422 and bad.json()["detail"]
+    # the documented 422 body (schemathesis found this one without its `errors`)
+    assert bad.json()["errors"] == [{"loc": ["body", "text"], "msg": bad.json()["detail"]}]
     assert http.post("/api/instruction", json={"text": ""}, headers=AUTH).status_code == 422
 
 
@@ -340,11 +344,11 @@ def test_state_reads_never_wait_for_the_sampler(http, studio) -> None:
 
 
 def test_state_changing_calls_check_the_token_first_and_only_in_the_header(http) -> None:
-    # Without a token, a malformed body is refused for the token (403), not validated (422).
+    # Without a token, a malformed body is refused for the token (401), not validated (422).
     r = http.put("/api/guidance", content=b"{not json", headers={"content-type": "application/json"})
-    assert r.status_code == 403 and "control token" in r.json()["detail"]
+    assert r.status_code == 401 and "control token" in r.json()["detail"]
     # ?token= opens the WebSocket only; on plain HTTP it would end up in URLs and history.
-    assert http.post(f"/api/rollouts?token={TOKEN}", json={"action": "pause"}).status_code == 403
+    assert http.post(f"/api/rollouts?token={TOKEN}", json={"action": "pause"}).status_code == 401
     assert http.post("/api/rollouts", json={"action": "pause"}, headers=AUTH).status_code == 200
 
 
@@ -355,6 +359,27 @@ def test_wrong_tokens_are_rate_limited_per_client(studio) -> None:
         codes = [client.post("/api/rollouts", json={"action": "pause"},
                              headers={"Authorization": f"Bearer guess-{i}"}).status_code for i in range(14)]
     assert codes[:10] == [403] * 10 and set(codes[10:]) == {429}, codes
+
+
+def test_a_request_without_a_token_is_401_and_not_counted_as_a_guess(studio) -> None:
+    """schemathesis (tools/fuzz_api.py): a call without credentials answered 403, and a crowd of
+    viewers without the token would have locked the controller's address out."""
+    from studio.web.api import create_api
+
+    with TestClient(create_api(studio)) as client:  # a fresh limiter
+        codes = [client.post("/api/rollouts", json={"action": "pause"}).status_code for _ in range(14)]
+        assert codes == [401] * 14, codes
+        assert client.post("/api/rollouts", json={"action": "pause"}, headers=AUTH).status_code == 200
+
+
+def test_a_method_the_path_does_not_take_is_405_with_or_without_the_token(http) -> None:
+    """schemathesis: PUT /api/health answered 403 (the token check ran before the router)."""
+    for path in ("/api/health", "/api/tasks", "/api/rollouts/state", "/api/demos"):
+        for headers in ({}, AUTH):
+            r = http.put(path, json={}, headers=headers)
+            assert r.status_code == 405 and r.headers["allow"] == "GET", (path, headers, r.status_code)
+    r = http.get("/api/rollouts")
+    assert r.status_code == 405 and r.headers["allow"] == "POST"
 
 
 def test_the_token_value_is_redacted_wherever_it_appears() -> None:
@@ -398,6 +423,58 @@ def test_guidance_types_are_strict_and_bounds_are_in_the_schema(http) -> None:
     assert http.put("/api/guidance", json={"rho": 0}, headers=AUTH).status_code == 200  # an integer is a number
     window = http.get("/openapi.json").json()["components"]["schemas"]["Guidance"]["properties"]["window"]
     assert "minimum" in str(window) or "exclusiveMinimum" in str(window), window
+
+
+def test_every_guidance_bound_is_in_openapi_and_its_edges_are_taken(http) -> None:
+    """schemathesis: values the documented schema allowed were refused (`execute: 0`, `margin: 1`)
+    because GuidanceParams checked bounds OpenAPI did not state. Each field's documented edge is
+    taken, and the value just past it refused."""
+    props = http.get("/openapi.json").json()["components"]["schemas"]["Guidance"]["properties"]
+
+    def schema(name: str) -> dict:
+        p = props[name]
+        return next((a for a in p.get("anyOf", []) if a.get("type") != "null"), p)
+
+    cases = []
+    for name in ("rho", "q_star", "steps", "clip", "window", "margin", "smooth", "execute"):
+        s = schema(name)
+        assert {"minimum", "exclusiveMinimum"} & set(s), (name, s)
+        integer = s["type"] == "integer"
+        step = 1 if integer else 1e-3
+        if "minimum" in s:
+            cases += [(name, s["minimum"], 200), (name, s["minimum"] - step, 422)]
+        else:
+            cases += [(name, s["exclusiveMinimum"] + step, 200), (name, s["exclusiveMinimum"], 422)]
+        if "maximum" in s:
+            cases += [(name, s["maximum"], 200), (name, s["maximum"] + step, 422)]
+    before = http.get("/api/guidance").json()
+    try:
+        for name, value, code in cases:
+            value = int(value) if schema(name)["type"] == "integer" else value
+            r = http.put("/api/guidance", json={name: value}, headers=AUTH)
+            assert r.status_code == code, (name, value, r.status_code, r.text)
+            if code == 422:
+                assert set(r.json()) == {"detail", "errors"} and name in r.json()["detail"]
+            http.put("/api/guidance", json={k: before[k] for k in (name,)}, headers=AUTH)
+    finally:
+        http.put("/api/guidance", json=before, headers=AUTH)
+
+
+def test_integers_take_integral_floats_and_every_bound_is_a_json_schema_keyword(http) -> None:
+    """schemathesis: `window: 60705.0` and `seed: 141.0` are JSON Schema integers and were refused;
+    a bound on a validated integer came out as pydantic's `ge`/`le`, which OpenAPI readers ignore."""
+    before = http.get("/api/guidance").json()
+    try:
+        r = http.put("/api/guidance", json={"window": 60705.0, "execute": 3.0}, headers=AUTH)
+        assert r.status_code == 200 and r.json()["window"] == 60705 and r.json()["execute"] == 3, r.text
+        for body in ({"window": 2.5}, {"execute": True}, {"steps": "4"}):
+            assert http.put("/api/guidance", json=body, headers=AUTH).status_code == 422, body
+    finally:
+        http.put("/api/guidance", json=before, headers=AUTH)
+    r = http.post("/api/rollouts", json={"action": "reset", "seed": 141.0}, headers=AUTH)
+    assert r.status_code == 200 and r.json()["seed"] == 141
+    spec = http.get("/openapi.json").text
+    assert '"ge"' not in spec and '"le"' not in spec and '"gt"' not in spec, "a bound OpenAPI does not read"
 
 
 def test_a_405_names_every_method_of_the_path(http) -> None:
@@ -457,13 +534,15 @@ def test_openapi_documents_the_refusals_as_they_are_sent(http) -> None:
     for path, method in (("/api/guidance", "put"), ("/api/instruction", "post"), ("/api/rollouts", "post")):
         op = spec["paths"][path][method]
         assert {"controlToken": []} in op["security"], f"{method} {path} does not name the token"
-        for code in ("400", "403", "422", "429"):
+        for code in ("400", "401", "403", "422", "429"):
             assert code in op["responses"], f"{method} {path} does not document {code}"
         ref = op["responses"]["422"]["content"]["application/json"]["schema"]["$ref"].rsplit("/", 1)[1]
         assert set(schemas[ref]["properties"]) == {"detail", "errors"}
     # what is sent matches what is documented
     refused = http.put("/api/guidance", json={"rho": 0.1})
-    assert refused.status_code == 403 and set(refused.json()) == {"detail"}
+    assert refused.status_code == 401 and set(refused.json()) == {"detail"}
+    wrong = http.put("/api/guidance", json={"rho": 0.1}, headers={"Authorization": "Bearer not-it"})
+    assert wrong.status_code == 403 and set(wrong.json()) == {"detail"}
     bad = http.put("/api/guidance", json={"rho": "far"}, headers={"Authorization": f"Bearer {TOKEN}"})
     assert bad.status_code == 422 and set(bad.json()) == {"detail", "errors"}
     assert all(set(e) == {"loc", "msg"} for e in bad.json()["errors"])

@@ -8,7 +8,8 @@ device page of ``web_assets/`` at ``/device/`` and viser's client bundle at ``/v
 holds the 3-D view and our own device JavaScript.
 
 Control: any number of viewers, one controller. State-changing requests need the token
-(``Authorization: Bearer <token>``, or ``?token=`` on a WebSocket); without it -> 403.
+(``Authorization: Bearer <token>``, or ``?token=`` on a WebSocket); without it -> 401, with a
+wrong one -> 403 (ten wrong ones in ten seconds -> 429).
 Bad bodies (NaN, infinity, out-of-range rho or Q*, unknown mode) -> 422 with a message,
 and the running rollout is not touched.
 """
@@ -22,13 +23,14 @@ import re
 import secrets
 import typing
 from pathlib import Path
-from typing import Any, Literal, Optional
+from typing import Annotated, Any, Literal, Optional
 
 from fastapi import Depends, FastAPI, HTTPException, Request, Security
 from fastapi.security import HTTPBearer
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, RedirectResponse
 from fastapi.exceptions import RequestValidationError
-from pydantic import BaseModel, ConfigDict, Field, create_model, model_validator
+from fastapi.routing import APIRoute
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, create_model, model_validator
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 import web_assets
@@ -41,6 +43,21 @@ TOKEN_ENV = "LAN_O3DP_TOKEN"
 
 
 # ----- models -----
+def _integral(value: Any) -> Any:
+    """JSON Schema's ``integer`` takes ``60705.0`` (a number with no fraction), and so does the
+    API; booleans and fractions stay refused by the strict integer behind this."""
+    if isinstance(value, float) and value.is_integer():
+        return int(value)
+    return value
+
+
+def _integer(**bounds: Any) -> Any:
+    """A strict integer that also takes integral floats, with ``bounds`` stated in its JSON
+    Schema (bounds given after the validator would come out as pydantic's own ``ge``/``le``
+    keywords, which OpenAPI readers ignore)."""
+    return Annotated[int, Field(**bounds), BeforeValidator(_integral)]
+
+
 def _guidance_field_type(name: str, hint: Any) -> Any:
     if name == "mode":
         return Literal[GUIDANCE_MODES]  # type: ignore[valid-type]
@@ -52,7 +69,30 @@ def _guidance_field_type(name: str, hint: Any) -> Any:
         return Literal[COST_KINDS]  # type: ignore[valid-type]
     if name == "c_ob":
         return Literal[C_OB_KINDS]  # type: ignore[valid-type]
+    bounds = GUIDANCE_BOUNDS.get(name, {})
+    if hint is int:
+        return _integer(**bounds)
+    if hint == Optional[int]:
+        return Optional[_integer(**bounds)]
+    if bounds:
+        inner = Annotated[float, Field(**bounds)]
+        return Optional[inner] if hint == Optional[float] else inner
     return hint
+
+
+# Every bound GuidanceParams checks, as pydantic bounds: they appear in OpenAPI (minimum, maximum,
+# exclusiveMinimum), so a value the documented schema allows is one the studio takes. The API
+# narrows rho, q_star and steps to what the panel offers (a 1000-step inference would run minutes).
+GUIDANCE_BOUNDS: dict[str, dict[str, Any]] = {
+    "rho": {"ge": 0.0, "le": 10.0},
+    "q_star": {"ge": 0.0, "le": 1.0},
+    "steps": {"ge": 1, "le": 100},
+    "clip": {"gt": 0.0},
+    "window": {"ge": 1},  # null guides every step
+    "margin": {"gt": 0.0, "le": 0.3},
+    "smooth": {"ge": 0.0, "le": 1000.0},
+    "execute": {"ge": 1, "le": 64},  # null: the policy's own
+}
 
 
 def _validate_through_schema(self: BaseModel) -> BaseModel:
@@ -65,14 +105,7 @@ def _guidance_model() -> type[BaseModel]:
     hints = typing.get_type_hints(GuidanceParams)
     fields: dict[str, Any] = {}
     for f in dataclasses.fields(GuidanceParams):
-        extra: dict[str, Any] = {}
-        if f.name in ("rho", "q_star"):
-            extra = {"ge": 0.0, "le": 1.0 if f.name == "q_star" else 10.0}
-        elif f.name == "steps":
-            extra = {"ge": 1, "le": 100}
-        elif f.name == "window":
-            extra = {"ge": 1}  # the schema refuses 0 (null guides every step): say so in OpenAPI
-        fields[f.name] = (_guidance_field_type(f.name, hints[f.name]), Field(f.default, **extra))
+        fields[f.name] = (_guidance_field_type(f.name, hints[f.name]), Field(f.default))
     return create_model(
         "Guidance",
         # strict: `seed: false` or `last_step: 0` is a type error, not a coerced value
@@ -98,7 +131,7 @@ class RolloutCommand(BaseModel):
 
     model_config = ConfigDict(extra="forbid", strict=True)
     action: Literal["start", "stop", "pause", "step", "reset"]
-    seed: Optional[int] = Field(None, ge=0, le=2**31 - 1)
+    seed: Optional[_integer(ge=0, le=2**31 - 1)] = None  # type: ignore[valid-type]
 
 
 # ----- token -----
@@ -125,6 +158,12 @@ def weak_token_reason(token: str, host: str, localhosts: tuple[str, ...]) -> str
             f"{MIN_NETWORK_TOKEN} (unset {TOKEN_ENV} for a generated one, or bind to 127.0.0.1)")
 
 
+def _bearer(header: str) -> str:
+    """The credentials of an ``Authorization: Bearer <credentials>`` header ('' when there are none)."""
+    scheme, _, value = header.strip().partition(" ")
+    return value.strip() if scheme.lower() == "bearer" else ""
+
+
 def make_check_token(token: str):
     """``check_token(request_or_websocket_or_str) -> bool``: the Bearer header, ``?token=`` on a
     WebSocket handshake only (browsers cannot set its headers), or the token itself. Plain HTTP
@@ -133,8 +172,7 @@ def make_check_token(token: str):
     def check_token(conn: Any) -> bool:
         if conn is None or isinstance(conn, str):
             return token_matches(conn, token)
-        header = conn.headers.get("authorization", "")
-        if header.lower().startswith("bearer ") and token_matches(header[7:].strip(), token):
+        if token_matches(_bearer(conn.headers.get("authorization", "")), token):
             return True
         if conn.scope.get("type") == "websocket":
             return token_matches(conn.query_params.get("token"), token)
@@ -223,14 +261,26 @@ class ValidationErrorBody(BaseModel):
     errors: list[FieldError]
 
 
+class Unprocessable(Exception):
+    """A body the schema takes but the studio cannot carry out (an instruction it does not
+    understand, a combination GuidanceParams refuses): 422 as :class:`ValidationErrorBody`."""
+
+    def __init__(self, detail: str, loc: tuple[str | int, ...] = ("body",)) -> None:
+        super().__init__(detail)
+        self.detail, self.loc = detail, list(loc)
+
+
 # The bearer scheme in OpenAPI (the check itself is the middleware's: before the body is read).
 BEARER = HTTPBearer(auto_error=False, scheme_name="controlToken",
                     description="the control token printed at start-up: Authorization: Bearer <token>")
 CONTROL_RESPONSES: dict[int | str, dict[str, Any]] = {
     400: {"model": ErrorBody, "description": "the body is not JSON"},
-    403: {"model": ErrorBody, "description": "no valid control token (viewers may only read)"},
+    401: {"model": ErrorBody, "description": "no control token (viewers may only read)",
+          "headers": {"WWW-Authenticate": {"schema": {"type": "string"}, "description": "Bearer"}}},
+    403: {"model": ErrorBody, "description": "a wrong control token"},
     422: {"model": ValidationErrorBody, "description": "the body does not fit the schema"},
-    429: {"model": ErrorBody, "description": "too many wrong tokens from this client; wait"},
+    429: {"model": ErrorBody, "description": "too many wrong tokens from this client; wait",
+          "headers": {"Retry-After": {"schema": {"type": "string"}, "description": "seconds to wait"}}},
 }
 
 
@@ -266,23 +316,44 @@ def create_api(studio: Any) -> FastAPI:
     refusal = ("this call changes the studio: send the control token printed at start-up "
                "as 'Authorization: Bearer <token>'")
 
+    def refuse(request: Request) -> JSONResponse | None:
+        """None when ``request`` carries the token; else the refusal as it is sent: 401 (with
+        ``WWW-Authenticate: Bearer``) when it presents no bearer token at all, 403 for a wrong
+        one, 429 once a client has sent too many wrong ones. Only wrong tokens count as guesses."""
+        client = request.client.host if request.client else "?"
+        if limiter.blocked(client):
+            return JSONResponse(status_code=429, headers={"Retry-After": f"{limiter.window:g}"}, content={
+                "detail": f"too many wrong control tokens from {client}; wait {limiter.window:g} s"})
+        if check_token(request):
+            return None
+        if not _bearer(request.headers.get("authorization", "")):
+            return JSONResponse(status_code=401, headers={"WWW-Authenticate": "Bearer"}, content={"detail": refusal})
+        limiter.failed(client)
+        return JSONResponse(status_code=403, content={"detail": "wrong control token: " + refusal})
+
     def control(request: Request) -> None:
+        """The routes' own check (the middleware has refused a request without the token already)."""
         if not check_token(request):
             raise HTTPException(403, refusal)
 
+    controlled_routes: list[Any] = []  # filled at the first request, once every route exists
+
+    def is_controlled(request: Request) -> bool:
+        if not controlled_routes:
+            controlled_routes.extend(r for r in app.routes if isinstance(r, APIRoute)
+                                     and any(d.call is control for d in r.dependant.dependencies))
+        path, method = request.url.path, request.method
+        return any(method in r.methods and r.path_regex.match(path) for r in controlled_routes)
+
     @app.middleware("http")
     async def _token_first(request: Request, call_next: Any) -> Any:
-        """State-changing calls are checked before their body is read or validated (a 403, not
-        a 422, for a caller without the token), and wrong tokens are rate-limited."""
-        if request.method in ("POST", "PUT", "PATCH", "DELETE") and request.url.path.startswith("/api/"):
-            client = request.client.host if request.client else "?"
-            if limiter.blocked(client):
-                return JSONResponse(status_code=429, content={
-                    "detail": f"too many wrong control tokens from {client}; wait {limiter.window:g} s"})
-            if not check_token(request):
-                if request.headers.get("authorization"):
-                    limiter.failed(client)
-                return JSONResponse(status_code=403, content={"detail": refusal})
+        """State-changing calls are checked before their body is read or validated (a 401/403,
+        not a 422, for a caller without the token), and wrong tokens are rate-limited. A method
+        the path does not take is left to the router (405 with ``Allow``), token or not."""
+        if is_controlled(request):
+            answer = refuse(request)
+            if answer is not None:
+                return answer
         return await call_next(request)
 
     @app.exception_handler(StarletteHTTPException)
@@ -297,6 +368,11 @@ def create_api(studio: Any) -> FastAPI:
         return JSONResponse(status_code=exc.status_code, content={"detail": exc.detail},
                             headers=getattr(exc, "headers", None))
 
+    @app.exception_handler(Unprocessable)
+    async def _unprocessable(request: Request, exc: Unprocessable) -> JSONResponse:
+        return JSONResponse(status_code=422, content={"detail": exc.detail,
+                                                      "errors": [{"loc": exc.loc, "msg": exc.detail}]})
+
     @app.exception_handler(RequestValidationError)
     async def _invalid(request: Request, exc: RequestValidationError) -> JSONResponse:
         errors = [{"loc": list(e.get("loc", ())), "msg": e.get("msg", "")} for e in exc.errors()]
@@ -305,9 +381,9 @@ def create_api(studio: Any) -> FastAPI:
 
     @app.get("/api/health")
     def health() -> dict[str, Any]:
-        return {"status": "ok", "task": state.task, "policy": state.source.label, "untrained": state.source.untrained,
-                "backend": state.loop.backend, "viser_port": studio.viser_port, "running": studio.runner.running,
-                "error": studio.runner.error}
+        return {"status": "ok", "task": state.task, "policy": state.source.label,
+                "untrained": state.source.untrained, "backend": state.loop.backend, "viser_port": studio.viser_port,
+                "running": studio.runner.running, "error": studio.runner.error}
 
     @app.get("/api/tasks")
     def tasks() -> dict[str, Any]:
@@ -336,7 +412,7 @@ def create_api(studio: Any) -> FastAPI:
         try:
             params = GuidanceParams.from_dict(merged)
         except ValueError as exc:
-            raise HTTPException(422, str(exc)) from None
+            raise Unprocessable(str(exc)) from None
         state.set_guidance(params)
         return params.to_dict()
 
@@ -347,7 +423,7 @@ def create_api(studio: Any) -> FastAPI:
         try:
             plan = state.apply_plan(body.text)
         except ParseError as exc:
-            raise HTTPException(422, str(exc)) from None
+            raise Unprocessable(str(exc), ("body", "text")) from None
         return {**plan, "task": state.task, "instruction": body.text}
 
     @app.post("/api/rollouts", **controlled)
