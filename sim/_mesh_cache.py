@@ -139,8 +139,33 @@ def inset(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
     return trimesh.Trimesh((mesh.vertices - centre) * factor + centre, mesh.faces, process=False)
 
 
+def _prims_key(prims: Sequence[Primitive], offset: np.ndarray) -> str:
+    """A digest of everything :func:`compound_obj` writes for ``prims`` and ``offset``."""
+    h = hashlib.sha1(np.asarray(offset, np.float64).tobytes())
+    for prim in prims:
+        h.update(repr((prim.kind, prim.half_extents, prim.radius, prim.length, prim.concave, prim.decompose)).encode())
+        h.update(np.asarray(prim.transform, np.float64).tobytes())
+        if prim.mesh is not None:
+            h.update(_mesh_hash(prim.mesh).encode())
+    return h.hexdigest()
+
+
+# compound_obj's files by their primitives: a pour scene's bowl and pan are ~390 boxes each, and
+# meshing and writing them again took about 0.45 s a body, most of a studio reset (measured).
+_COMPOUNDS: dict[str, str] = {}
+
+
 def compound_obj(prims: Sequence[Primitive], offset: np.ndarray) -> str:
     """Write ``prims`` (shifted by ``offset``) as a multi-object OBJ of convex parts."""
+    key = _prims_key(prims, offset)
+    known = _COMPOUNDS.get(key)
+    if known is not None and os.path.exists(known):
+        return known
+    _COMPOUNDS[key] = path = _write_compound(prims, offset)
+    return path
+
+
+def _write_compound(prims: Sequence[Primitive], offset: np.ndarray) -> str:
     parts: list[trimesh.Trimesh] = []
     for prim in prims:
         if prim.decompose:

@@ -381,7 +381,8 @@ def create_api(studio: Any) -> FastAPI:
 
     @app.get("/api/health")
     def health() -> dict[str, Any]:
-        return {"status": "ok", "task": state.task, "policy": state.source.label,
+        """``ready``: the start-up warm-up (instruction parser, every skill's scene) is done."""
+        return {"status": "ok", "ready": studio.ready.is_set(), "task": state.task, "policy": state.source.label,
                 "untrained": state.source.untrained, "backend": state.loop.backend, "viser_port": studio.viser_port,
                 "running": studio.runner.running, "error": studio.runner.error}
 

@@ -144,21 +144,23 @@ class Studio:
             add_teleop_routes(self.api, self.teleop, self.check_token)
         self._http: Any = None
         self._http_thread: threading.Thread | None = None
-        threading.Thread(target=self._warm_parser, name="studio-parser-warmup", daemon=True).start()
+        self.ready = threading.Event()  # set once the warm-up below is done (GET /api/health says so)
+        threading.Thread(target=self._warm_up, name="studio-warm-up", daemon=True).start()
 
-    def _warm_parser(self) -> None:
-        """Load the instruction parser's embedding model now, so the first instruction answers fast."""
+    def _warm_up(self) -> None:
+        """Build now what the first instruction would (the parser's model, every skill's scene),
+        so that it answers within the API's second instead of 1.6-1.8 s."""
+        from studio.web.state import warm_instructions
+
         try:
-            from studio.language import ParseError, parse
-
             with self.state.lock:
                 objects = self.state.loop.envs[0].objects_json()
-            try:
-                parse(self.state.loop.envs[0].instruction or "pour the bowl into the pan", objects)
-            except ParseError:
-                pass
+                text = self.state.loop.envs[0].instruction
+            warm_instructions(objects, text)
         except Exception as exc:  # the parser reports its own errors at the first real instruction
-            print(f"instruction parser warm-up failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+            print(f"instruction warm-up failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+        finally:
+            self.ready.set()
 
     def _make_teleop(self, task: str) -> Any:
         if not (_has("studio.teleop.controller") and _has("studio.teleop.ws")):

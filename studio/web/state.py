@@ -47,14 +47,39 @@ def _addable_obstacles(objects: list[dict]) -> list[dict]:
             for c in OBSTACLE_CATEGORIES if c not in have]
 
 
+_SCENE_OBJECTS: dict[str, list[dict]] = {}
+_SCENE_OBJECTS_LOCK = threading.Lock()
+
+
 def _task_scene_objects(task: str) -> list[dict]:
-    """OBJECTS.json of ``task``'s default scene (a throwaway env without rendering)."""
+    """OBJECTS.json of ``task``'s default scene (a throwaway env without rendering), built once
+    per process: an instruction that names another task's skill is parsed against it, and
+    building every skill's scene at each instruction took most of a second."""
+    import copy
+
     import sim
 
-    seed, obstacles = default_scene(task)
-    with sim.Env(task, render=False) as env:
-        env.reset(seed, obstacles=obstacles)
-        return env.objects_json()
+    with _SCENE_OBJECTS_LOCK:
+        if task not in _SCENE_OBJECTS:
+            seed, obstacles = default_scene(task)
+            with sim.Env(task, render=False) as env:
+                env.reset(seed, obstacles=obstacles)
+                _SCENE_OBJECTS[task] = env.objects_json()
+        return copy.deepcopy(_SCENE_OBJECTS[task])
+
+
+def warm_instructions(current: list[dict], text: str) -> None:
+    """Everything the first instruction would otherwise build: the parser's embedding model and
+    the default scene of every skill's task (the studio runs this in a thread at start)."""
+    from studio.language import ParseError, parse
+    from studio.skills import SKILLS
+
+    try:
+        parse(text or "pour the bowl into the pan", current)
+    except ParseError:
+        pass
+    for task in dict.fromkeys(s.task for s in SKILLS.values()):
+        _task_scene_objects(task)
 
 
 def default_scene(task: str) -> tuple[int, list[Any]]:
@@ -416,6 +441,15 @@ class StudioState:
         Raises:
             studio.language.ParseError: the instruction cannot be carried out (message says why).
         """
+        self.cancel.set()  # the running inference plans for the scene this instruction replaces
+        try:
+            plan = self._apply_plan(text)
+        finally:
+            self.cancel.clear()
+        self.notify("plan")
+        return plan
+
+    def _apply_plan(self, text: str) -> dict[str, Any]:
         from studio.language import ParseError, parse
         from studio.skills import SKILLS, get_skill
 
@@ -448,8 +482,7 @@ class StudioState:
             self.loop.refresh_observations()
             self.version += 1
             self._capture()
-        self.notify("plan")
-        return self.plan
+            return self.plan
 
     def _reapply_plan_roles(self) -> None:
         if not self.plan:
