@@ -477,6 +477,16 @@ def test_integers_take_integral_floats_and_every_bound_is_a_json_schema_keyword(
     assert '"ge"' not in spec and '"le"' not in spec and '"gt"' not in spec, "a bound OpenAPI does not read"
 
 
+def test_health_says_ready_once_every_skills_scene_is_built(http) -> None:
+    """The first instruction took 1.6-1.8 s (every skill's scene built, the parser's model loaded):
+    the studio builds them at start and says so in /api/health."""
+    from studio.skills import SKILLS
+    from studio.web import state as state_module
+
+    assert _wait(lambda: http.get("/api/health").json()["ready"], 120), "the warm-up never finished"
+    assert {s.task for s in SKILLS.values()} <= set(state_module._SCENE_OBJECTS)
+
+
 def test_a_405_names_every_method_of_the_path(http) -> None:
     r = http.delete("/api/guidance", headers=AUTH)
     assert r.status_code == 405 and set(r.headers["allow"].split(", ")) >= {"GET", "PUT"}, r.headers
