@@ -40,5 +40,18 @@ studio: setup
 bench: setup
 	$(PY) -m pytest tests/bench -s -q
 
+# Outside `make test` (minutes each): schemathesis against a started studio, as a viewer and as
+# the controller (tools/fuzz_api.py); 10 viewers, a controller and flooders for 3 minutes,
+# /api/health latency and RSS growth (tools/load_studio.py -> docs/results/load_studio.json).
+.PHONY: fuzz load
+FUZZ_EXAMPLES ?= 20
+LOAD_SECONDS ?= 180
+fuzz: setup
+	$(PIP) install -q -e '.[fuzz]'
+	$(PY) tools/fuzz_api.py --max-examples $(FUZZ_EXAMPLES)
+
+load: setup
+	$(PY) tools/load_studio.py --seconds $(LOAD_SECONDS) --json docs/results/load_studio.json
+
 clean:
 	rm -rf .venv build *.egg-info
