@@ -49,7 +49,8 @@ class _ClientPanel:
             self.control_folder = folder
             self.token_box = gui.add_text("Control token", "", hint="the token printed at start-up; viewers without it can only watch")
             self.unlock = gui.add_button("Unlock controls")
-        with gui.add_folder("Plots", expand_by_default=True):
+        # last in the panel, also after the controls an unlock adds: Guidance stays in view at 1280x800
+        with gui.add_folder("Plots", expand_by_default=True, order=1000.0):
             self.cost_plot = self._plot("cost D over denoising steps (last inference)", "denoising step")
             self.clear_plot = self._plot("clearance over time (m)", "control step")
         self.unlock.on_click(self._on_unlock)
@@ -347,6 +348,9 @@ class Panels:
         src = self.studio.state.source
         banner = (f"**⚠ UNTRAINED POLICY** (random weights; no checkpoint in `studio/checkpoints/{self.studio.state.task}/` yet)"
                   if src.untrained else f"policy: {src.label}")
+        if self.studio.state.mode == "Collect":
+            return ("### Lan-o3dp Studio\n**Collect**: drive the arm (the Teleoperation panel, the gizmo on the "
+                    f"hand, or the device page) and record demonstrations.\n\n{banner}")
         return (f"### Lan-o3dp Studio\nLeft: **guided** (cost guidance keeps the arm away from obstacles). "
                 f"Right: **unguided**. Same seed, same noise.\n\n{banner}")
 
@@ -361,6 +365,10 @@ class Panels:
 
     def status_text(self) -> str:
         st, runner = self.studio.state, self.studio.runner
+        if st.mode == "Collect" and self.studio.teleop is not None:  # the rollouts are paused: say what is live
+            from studio.teleop.panel import status_markdown
+
+            return "**Collect** · the policy is paused\n\n" + status_markdown(self.studio.teleop.state_message())
         snap = st.snapshot()
         run = "running" if runner.running else ("done" if snap["done"] else "paused")
         inf = snap["last_inference_s"]

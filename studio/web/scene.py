@@ -111,8 +111,10 @@ class _SideNodes:
         self.plan_points: Any = None
         self.sampled_line: Any = None  # mode project: the plan as sampled, before the correction
         self.trail: Any = None
+        # sized in the scene, not on screen: the two sides' labels (1.7 m apart) never overlap,
+        # whatever the window's width or the camera's distance
         self.label = scene.add_label(f"{self.root}/label", label or SIDE_LABELS[index], position=(0.3, 0.0, 0.95),
-                                     font_screen_scale=1.25, anchor="bottom-center")
+                                     font_size_mode="scene", font_scene_height=0.06, anchor="bottom-center")
         self.frustum: Any = None
         self.cloud_highlight: set[str] = set()
         self._last_trail_len = -1
@@ -301,8 +303,10 @@ class Scene:
 
     @staticmethod
     def _on_connect(client: Any) -> None:
-        client.camera.position = (2.45, 0.62, 1.4)  # in front of both workcells, left of the panels
-        client.camera.look_at = (0.3, 0.62, 0.1)
+        # in front of both workcells, far enough that both tables stay left of the 400 px panel
+        # at 1280x800
+        client.camera.position = (2.8, 0.75, 1.5)
+        client.camera.look_at = (0.3, 0.75, 0.05)
         client.camera.up_direction = (0.0, 0.0, 1.0)
 
     def close(self) -> None:
@@ -422,12 +426,12 @@ class Scene:
         side = self.state.loop.sides[i]
         g, f = side.guidance, side.figures
         if g.projects:
-            setting = f"GUIDED project (beyond the paper) margin={g.margin * 100:.1f} cm"
+            setting = f"GUIDED project (beyond the paper), margin {g.margin * 100:.1f} cm"
             proj = inference.projection[i] if inference is not None and len(inference.projection) > i else None
             if proj is not None and proj.active:
                 n = inference.executed[i] if inference.executed else inference.n_executed
-                setting += (f"\nplan moved: clearance {_cm(float(np.min(proj.before)))} -> {_cm(float(np.min(proj.after)))}"
-                            f" ({proj.part[int(np.argmin(proj.after))]} nearest), {n} steps run")
+                setting += (f"\nplan moved: {_cm(float(np.min(proj.before)))} -> {_cm(float(np.min(proj.after)))}"
+                            f" clear ({proj.part[int(np.argmin(proj.after))]}), {n} steps run")
         else:
             setting = "UNGUIDED" if not g.active else f"GUIDED {g.mode} rho={g.rho:.3f} Q*={g.q_star:.2f}"
         if g.active and g.cost == "carried" and not g.projects:
@@ -437,7 +441,7 @@ class Scene:
             setting += " C_ob per waypoint"
         clear = "-" if f.min_clearance == float("inf") else f"{f.min_clearance * 100:.1f} cm"
         done = "SUCCESS" if f.success else (f"failed: {failure_reason(f)}" if f.done else f"step {f.step}")
-        return f"{setting}\ncollisions {f.collisions_text()} | min clearance {clear} | {done}"
+        return f"{setting}\ncollisions {f.collisions_text()} · min clearance {clear}\n{done}"
 
     def _interpolate_robot(self, frame: Frame, now: float) -> None:
         prev, cur = self._prev_joints, self._cur_joints
