@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import contextlib
 import importlib.util
+import logging
+import os
 import socket
 import sys
 import threading
@@ -129,7 +131,8 @@ class Studio:
         self.state = StudioState(task, env_factory=env_factory or default_env_factory(), policy_config=policy_config,
                                  shipped=shipped)
         self.runner = Runner(self.state)
-        with contextlib.redirect_stdout(sys.stderr), _bounded_viser_frames():  # viser prints a banner; ours has the URLs
+        # viser prints a banner of its own address: ours has every URL, so viser's goes nowhere
+        with open(os.devnull, "w") as quiet, contextlib.redirect_stdout(quiet), _bounded_viser_frames():
             self.server = viser.ViserServer(host=host, port=port, verbose=False)
             self.viser_port = int(self.server.get_port())  # returns once viser's server is listening
         self.teleop = self._make_teleop(task) if teleop else None
@@ -209,6 +212,9 @@ class Studio:
 
         config = uvicorn.Config(self.api, host=self.host, port=self.api_port,
                                 log_level="warning" if self.quiet else "info", access_log=not self.quiet)
+        # uvicorn's start-up lines name its own URL beside ours: the banner has every address, and
+        # the access log (its own logger) stays
+        logging.getLogger("uvicorn.error").setLevel(logging.WARNING)
         server = uvicorn.Server(config)
         return server
 
