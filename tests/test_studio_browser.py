@@ -42,8 +42,8 @@ def _poll(cond, timeout: float = 30.0) -> bool:
 
 
 def _input(page, label: str):
-    """The text input of a viser control with this label (viser's labels carry no ``for``)."""
-    return page.locator(f"xpath=//label[normalize-space()='{label}']/following::input[1]").first
+    """The text input (or text area) of a viser control with this label (viser's labels carry no ``for``)."""
+    return page.locator(f"xpath=//label[normalize-space()='{label}']/following::*[self::input or self::textarea][1]").first
 
 
 def test_studio_in_chromium(studio, tmp_path) -> None:
@@ -56,6 +56,7 @@ def test_studio_in_chromium(studio, tmp_path) -> None:
         browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
         try:
             page = browser.new_page(viewport={"width": 1100, "height": 700})
+            page.set_default_timeout(90_000)  # software WebGL on a loaded 2-core machine: screenshots and clicks are slow
             page.add_init_script(COUNTER_JS)
             page.goto(f"{api}/")  # redirects to viser's client on our origin, pointed at the viser websocket
             # The robot's meshes reached the page, then let the renderer draw them.
@@ -83,7 +84,7 @@ def test_studio_in_chromium(studio, tmp_path) -> None:
 
             rho0 = httpx.get(f"{api}/api/guidance").json()["rho"]
             thumb = page.get_by_role("slider").first  # rho: the first slider of the panels
-            thumb.scroll_into_view_if_needed()
+            thumb.evaluate("(e) => e.scrollIntoView({block: 'center'})")  # not at the panel's edge, where a drag slips
             box = thumb.bounding_box()
             x, y = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
             page.mouse.move(x, y)
@@ -144,6 +145,7 @@ def test_after_a_task_switch_and_a_reload_the_panel_works_and_shows_the_numbers_
         browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
         try:
             page = browser.new_page(viewport={"width": 1280, "height": 800})
+            page.set_default_timeout(90_000)  # software WebGL on a loaded 2-core machine: screenshots and clicks are slow
             page.add_init_script(COUNTER_JS)
             _unlock(page, api)
             studio.state.set_task("brush")  # as the Task dropdown does; brush calibrates rho at 0.3 m

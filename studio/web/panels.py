@@ -27,6 +27,16 @@ from studio.web.state import OBSTACLE_CATEGORIES, SIDE_LABELS, SPEEDS
 
 
 
+def _scales(data: tuple) -> dict[str, Any]:
+    """uPlot scales for ``(x, *series)``: the y range padded so that a flat or near-flat curve
+    still spans distinct tick labels (rounded, so that a plot is not re-sent every refresh)."""
+    ys = np.concatenate([np.asarray(y, float).ravel() for y in data[1:]]) if len(data) > 1 else np.zeros(1)
+    ys = ys[np.isfinite(ys)]
+    lo, hi = (float(ys.min()), float(ys.max())) if ys.size else (0.0, 1.0)
+    pad = max(0.05 * (hi - lo), 0.01 * max(abs(lo), abs(hi)), 0.005)
+    return {"x": {"time": False}, "y": {"auto": False, "range": (round(lo - pad, 4), round(hi + pad, 4))}}
+
+
 def _compare_name(params: GuidanceParams) -> str:
     return "unguided" if params.mode == "none" else params.mode
 
@@ -116,7 +126,8 @@ class _ClientPanel:
         c["mode"].on_update(self.guard(self._on_mode))
 
         with gui.add_folder("Instruction", expand_by_default=True):
-            c["text"] = gui.add_text("Instruction", state.instruction or "pour the bowl into the pan, keep away from the box")
+            c["text"] = gui.add_text("Instruction", state.instruction or "pour the bowl into the pan, keep away from the box",
+                                     multiline=True)  # a sentence wraps instead of scrolling out of sight
             c["go"] = gui.add_button("Parse and run")
             c["plan"] = gui.add_markdown(self.owner.plan_text())
         c["go"].on_click(self.guard(self._on_instruction))
@@ -283,8 +294,11 @@ class _ClientPanel:
     # ----- periodic refresh -----
     def refresh(self, status: str, plan: str, cost: tuple, clearance: tuple, train: str) -> None:
         self.status.content = status
-        self.cost_plot.data = cost
-        self.clear_plot.data = clearance
+        for plot, data in ((self.cost_plot, cost), (self.clear_plot, clearance)):
+            plot.data = data
+            scales = _scales(data)
+            if scales != plot.scales:  # a flat curve's auto range repeats one tick label ("0.374 0.374")
+                plot.scales = scales
         if self.authorised:
             self.controls["plan"].content = plan
             self.controls["train_status"].content = train
