@@ -21,7 +21,7 @@ $(STAMP): pyproject.toml
 	@[ -x $(PY) ] || python3 -m venv .venv
 	# torch first: an open range would pick a 5.5 GB CUDA build in a fresh venv.
 	$(PIP) install -q torch==2.13.0 $(if $(TORCH_INDEX),--index-url $(TORCH_INDEX))
-	$(PIP) install -q -e '.[dev]'
+	$(PIP) install -q -e '.[dev,scale]'
 	@touch $(STAMP)
 
 # The whole suite, what CI runs: one pytest worker per core (pytest-xdist, a file per worker at a

@@ -381,12 +381,30 @@ GROUPS = {
 }
 
 
+def command_line(cmd: str, workers: int | None = None, engine: str = "local", ray_address: str | None = None) -> list[str]:
+    """The full `lan-o3dp` argv of a recorded command: every eval command gets ``--workers``,
+    and every one but ``eval probe`` (one process) the engine flags (docs/scale.md)."""
+    full = [CLI, *shlex.split(cmd)]
+    if not cmd.startswith("eval"):
+        return full
+    if workers is not None:
+        full += ["--workers", str(workers)]
+    if engine != "local" and not cmd.startswith("eval probe"):
+        full += ["--engine", engine] + (["--ray-address", ray_address] if ray_address else [])
+    return full
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("groups", nargs="*")
     ap.add_argument("--list", action="store_true")
-    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--workers", type=int, default=None,
+                    help="eval worker processes (local engine, default 1) or Ray actors (default: every CPU)")
+    ap.add_argument("--engine", choices=["local", "ray"], default="local", help="the eval commands' engine (docs/scale.md)")
+    ap.add_argument("--ray-address", default=None, help="an existing Ray cluster for --engine ray")
     args = ap.parse_args()
+    if args.ray_address and args.engine != "ray":
+        ap.error("--ray-address needs --engine ray")
     if args.list:
         for g, make in GROUPS.items():
             print(f"[{g}]")
@@ -406,7 +424,7 @@ def main() -> int:
             name, cmd = pending[0]
             tried.add(name)
             target = OUT / f"{name}.json"
-            full = [CLI, *shlex.split(cmd)] + (["--workers", str(args.workers)] if cmd.startswith("eval") else [])
+            full = command_line(cmd, args.workers, args.engine, args.ray_address)
             t0 = time.time()
             with (LOGS / f"{name}.err").open("w") as err:
                 out = subprocess.run(full, cwd=ROOT, stdout=subprocess.PIPE, stderr=err, text=True)

@@ -54,45 +54,86 @@ def member_guidance(base: Any, calibrated: dict[str, float], modes: Sequence[str
     return out
 
 
+class SceneRunner:
+    """One worker's model, envs and closed loop, built once and handed scenes one at a time.
+
+    What it builds depends only on :meth:`loop_key` of a spec (task, checkpoint, camera, the
+    batch's modes and guidance, backend); a spec that differs only in its obstacle, placement,
+    perturbation or step cap reuses them, so a calibration's obstacles share one build.
+    """
+
+    def __init__(self, spec: EvalSpec) -> None:
+        import torch
+
+        from policy import load_model
+        from sim import Env
+        from studio.closed_loop import ClosedLoop, env_options
+
+        torch.set_num_threads(1)
+        self.key = self.loop_key(spec)
+        model = load_model(spec.checkpoint)
+        params = member_guidance(model.config.guidance, model.calibrated_rho, spec.modes, spec.guidance)
+        self.envs: list[Any] = []
+        try:
+            for _ in spec.modes:
+                self.envs.append(Env(spec.task, camera=spec.camera, **env_options(model.config)))
+            self.loop = ClosedLoop(model, self.envs, guidance=params, record_history=False, backend=spec.backend)
+        except BaseException:
+            self.close()
+            raise
+
+    @staticmethod
+    def loop_key(spec: EvalSpec) -> tuple:
+        return (spec.task, spec.checkpoint, spec.camera, spec.modes, repr(spec.guidance), spec.backend)
+
+    def run(self, spec: EvalSpec, seed: int) -> list[dict[str, Any]]:
+        """One scene: ``seed`` with ``spec``'s obstacle, every mode of the batch; one record per mode."""
+        from sim import ObstacleRequest
+
+        if self.loop_key(spec) != self.key:
+            raise ValueError("SceneRunner.run: this spec needs another model or batch; build a new runner")
+        placed = dict(spec.scenes)
+        if seed in placed:
+            obstacles = [ObstacleRequest(**placed[seed])]
+        elif spec.obstacle:
+            obstacles = [ObstacleRequest.parse(spec.obstacle, spec.at, scale=spec.obstacle_scale)]
+        else:
+            obstacles = []
+        self.loop.reset(seed, obstacles=obstacles, perturb=spec.perturb, noise_seed=seed)
+        figures = self.loop.run(spec.max_steps or self.envs[0].max_steps)
+        return [
+            {"seed": int(seed), "mode": m, "success": bool(f.success), "steps": f.step,
+             "collision_steps": f.collisions, "collision_parts": f.collision_parts, "collision_free": f.collisions == 0,
+             "min_clearance": None if not math.isfinite(f.min_clearance) else round(f.min_clearance, 4),
+             "reason": f.reason, "max_step": round(f.max_step, 4)}
+            for m, f in zip(spec.modes, figures)
+        ]
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()
+        self.envs = []
+
+
 def _episode_chunk(spec: EvalSpec, seeds: Sequence[int]) -> list[list[dict[str, Any]]]:
     """Run ``seeds``; per seed, one record per mode."""
-    import torch
-
-    from policy import load_model
-    from sim import Env, ObstacleRequest
-    from studio.closed_loop import ClosedLoop, env_options
-
-    torch.set_num_threads(1)
-    model = load_model(spec.checkpoint)
-    params = member_guidance(model.config.guidance, model.calibrated_rho, spec.modes, spec.guidance)
-    envs = []
+    runner = SceneRunner(spec)
     try:
-        for _ in spec.modes:
-            envs.append(Env(spec.task, camera=spec.camera, **env_options(model.config)))
-        loop = ClosedLoop(model, envs, guidance=params, record_history=False, backend=spec.backend)
-        obstacles = [ObstacleRequest.parse(spec.obstacle, spec.at, scale=spec.obstacle_scale)] if spec.obstacle else []
-        placed = {seed: [ObstacleRequest(**req)] for seed, req in spec.scenes}
-        limit = spec.max_steps or envs[0].max_steps
-        out = []
-        for seed in seeds:
-            loop.reset(seed, obstacles=placed.get(seed, obstacles), perturb=spec.perturb, noise_seed=seed)
-            figures = loop.run(limit)
-            out.append([
-                {"seed": int(seed), "mode": m, "success": bool(f.success), "steps": f.step,
-                 "collision_steps": f.collisions, "collision_parts": f.collision_parts, "collision_free": f.collisions == 0,
-                 "min_clearance": None if not math.isfinite(f.min_clearance) else round(f.min_clearance, 4),
-                 "reason": f.reason, "max_step": round(f.max_step, 4)}
-                for m, f in zip(spec.modes, figures)
-            ])
+        return [runner.run(spec, seed) for seed in seeds]
     finally:
-        for env in envs:
-            env.close()
-    return out
+        runner.close()
 
 
-def run_episodes(spec: EvalSpec, seeds: Sequence[int], *, workers: int = 1) -> list[list[dict[str, Any]]]:
-    """Per seed (in order), the per-mode records; ``workers`` > 1 spreads seeds over processes."""
+def run_episodes(spec: EvalSpec, seeds: Sequence[int], *, workers: int = 1,
+                 engine: Any = None) -> list[list[dict[str, Any]]]:
+    """Per seed (in order), the per-mode records; ``workers`` > 1 spreads seeds over processes.
+
+    ``engine``: an opened engine with ``run(spec, seeds)`` (``studio.scale.RayEngine``) that
+    runs each seed as one task instead; this module never imports one.
+    """
     seeds = list(seeds)
+    if engine is not None:
+        return engine.run(spec, seeds)
     if workers <= 1 or len(seeds) <= 1:
         return _episode_chunk(spec, seeds)
     chunks = [seeds[i::workers] for i in range(workers)]
@@ -102,8 +143,8 @@ def run_episodes(spec: EvalSpec, seeds: Sequence[int], *, workers: int = 1) -> l
     return [by_seed[s] for s in seeds]
 
 
-def success_report(spec: EvalSpec, seeds: Sequence[int], *, workers: int = 1) -> dict[str, Any]:
-    records = [r[0] for r in run_episodes(spec, seeds, workers=workers)]
+def success_report(spec: EvalSpec, seeds: Sequence[int], *, workers: int = 1, engine: Any = None) -> dict[str, Any]:
+    records = [r[0] for r in run_episodes(spec, seeds, workers=workers, engine=engine)]
     from studio.closed_loop import resolve_backend
 
     return {
@@ -134,7 +175,7 @@ def blocked_spec(spec: EvalSpec, obstacle: str, start: int, n: int) -> tuple[Eva
     return replace(spec, obstacle=obstacle, at=None, scenes=scenes), [v.seed for v in accepted], record
 
 
-def avoidance_report(spec: EvalSpec, seeds: Sequence[int], *, workers: int = 1,
+def avoidance_report(spec: EvalSpec, seeds: Sequence[int], *, workers: int = 1, engine: Any = None,
                      placement: dict[str, Any] | None = None) -> dict[str, Any]:
     """Per mode, success and collisions over ``seeds``; ``placement`` (from :func:`blocked_spec`)
     is recorded in the report as the scenes' placement rule (default: the slide rule, or ``at``)."""
@@ -143,7 +184,7 @@ def avoidance_report(spec: EvalSpec, seeds: Sequence[int], *, workers: int = 1,
     meta = read_checkpoint_config(spec.checkpoint)
     used = member_guidance(GuidanceParams.from_dict(meta["config"]["guidance"]), calibrated_rho(meta),
                            spec.modes, spec.guidance)
-    per_seed = run_episodes(spec, seeds, workers=workers)
+    per_seed = run_episodes(spec, seeds, workers=workers, engine=engine)
     results = []
     for i, mode in enumerate(spec.modes):
         recs = [r[i] for r in per_seed]
@@ -166,7 +207,7 @@ def avoidance_report(spec: EvalSpec, seeds: Sequence[int], *, workers: int = 1,
 
 
 def calibrate_report(spec: EvalSpec, obstacles: Sequence[str], rhos: Sequence[float], seeds: Sequence[int],
-                     *, workers: int = 1, placement: str = "slide") -> dict[str, Any]:
+                     *, workers: int = 1, engine: Any = None, placement: str = "slide") -> dict[str, Any]:
     """Each guided mode's best rho: success_and_collision_free over ``obstacles`` x ``seeds``.
 
     Every (mode, rho) pair is one member of the same batched closed loop, so the grid meets
@@ -186,7 +227,7 @@ def calibrate_report(spec: EvalSpec, obstacles: Sequence[str], rhos: Sequence[fl
         if placement == "blocked":
             sub, these, _ = blocked_spec(sub, obstacle, these[0], len(these))
         used_seeds[obstacle] = these
-        for recs in run_episodes(sub, these, workers=workers):
+        for recs in run_episodes(sub, these, workers=workers, engine=engine):
             for (m, r), rec in zip(members, recs):
                 records[f"{m}@{r:g}"].append(rec)
 

@@ -5,8 +5,10 @@ simulated workcell (see studio/evaluation.py and policy/probe.py)."""
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 import time
+from typing import Any, Iterator
 
 from studio.cli import CliError, add_json_flag, emit
 
@@ -42,10 +44,38 @@ def _check(args: argparse.Namespace) -> str:
     return ckpt
 
 
+def _engine_flags(args: argparse.Namespace) -> None:
+    """Refuse flag combinations that would be silently ignored."""
+    if args.engine == "local" and args.ray_address is not None:
+        raise CliError("--ray-address needs --engine ray (the local engine runs a process pool on this machine)")
+
+
+@contextlib.contextmanager
+def _engine(args: argparse.Namespace, scenes: int) -> Iterator[Any]:
+    """None for the local engine (the report's own process pool), else an opened RayEngine over
+    ``scenes`` scenes, shut down on the way out. Ray is imported only here, only for ``ray``."""
+    _engine_flags(args)
+    if args.engine == "local":
+        yield None
+        return
+    from studio.scale import RayEngine, ScaleError
+
+    try:
+        with RayEngine(args.workers, args.ray_address, total=scenes) as engine:
+            yield engine
+    except ScaleError as exc:
+        raise CliError(str(exc)) from None
+
+
+def _workers(args: argparse.Namespace) -> int:
+    return args.workers or 1
+
+
 def _run(report, spec, args: argparse.Namespace) -> dict:
     """Run a report; scene errors a user caused (no room for the obstacle, ...) exit 2."""
     try:
-        return report(spec, _seeds(args), workers=args.workers)
+        with _engine(args, args.episodes) as engine:
+            return report(spec, _seeds(args), workers=_workers(args), engine=engine)
     except ValueError as exc:
         raise CliError(f"evaluation of {args.task} stopped: {exc}") from None
 
@@ -57,7 +87,9 @@ def _seeds(args: argparse.Namespace) -> range:
 def _success(args: argparse.Namespace) -> int:
     from studio.evaluation import EvalSpec, success_report
 
-    spec = EvalSpec(task=args.task, checkpoint=_check(args), camera=args.camera, perturb=args.perturb, backend=args.backend)
+    _engine_flags(args)
+    spec = EvalSpec(task=args.task, checkpoint=_check(args), camera=args.camera, perturb=args.perturb, backend=args.backend,
+                    max_steps=args.max_steps)
     t0 = time.perf_counter()
     doc = _run(success_report, spec, args)
     doc["seconds"] = round(time.perf_counter() - t0, 1)
@@ -120,6 +152,7 @@ def _avoidance(args: argparse.Namespace) -> int:
     from sim import ObstacleRequest
     from studio.evaluation import EvalSpec, avoidance_report, blocked_spec
 
+    _engine_flags(args)
     ckpt = _check(args)
     modes = [m.strip() for m in args.modes.split(",") if m.strip()]
     bad = [m for m in modes if m not in MODES]
@@ -138,13 +171,15 @@ def _avoidance(args: argparse.Namespace) -> int:
         _validate(mode, g)
         guidance.append(g)
     spec = EvalSpec(task=args.task, checkpoint=ckpt, camera=args.camera, obstacle=args.obstacle, at=at,
-                    obstacle_scale=args.obstacle_scale, modes=tuple(modes), guidance=tuple(guidance), backend=args.backend)
+                    obstacle_scale=args.obstacle_scale, modes=tuple(modes), guidance=tuple(guidance), backend=args.backend,
+                    max_steps=args.max_steps)
     t0 = time.perf_counter()
     if at is None and _placement(args) == "blocked":
         _blocked_only(args)
         try:
             spec, seeds, placement = blocked_spec(spec, args.obstacle, args.seed, args.episodes)
-            doc = avoidance_report(spec, seeds, workers=args.workers, placement=placement)
+            with _engine(args, len(seeds)) as engine:
+                doc = avoidance_report(spec, seeds, workers=_workers(args), engine=engine, placement=placement)
         except ValueError as exc:
             raise CliError(f"evaluation of {args.task} stopped: {exc}") from None
     else:
@@ -180,6 +215,7 @@ def _calibrate(args: argparse.Namespace) -> int:
     from sim import ObstacleRequest
     from studio.evaluation import CALIBRATION_SEED, EVAL_SEED, EvalSpec, calibrate_report
 
+    _engine_flags(args)
     ckpt = _check(args)
     modes = [m.strip() for m in args.modes.split(",") if m.strip()]
     if not modes or any(m not in ("noisy", "clean") for m in modes):
@@ -206,13 +242,14 @@ def _calibrate(args: argparse.Namespace) -> int:
     for m in modes:
         _validate(m, common)
     spec = EvalSpec(task=args.task, checkpoint=ckpt, camera=args.camera, obstacle_scale=args.obstacle_scale,
-                    modes=tuple(modes), guidance=(common,), backend=args.backend)
+                    modes=tuple(modes), guidance=(common,), backend=args.backend, max_steps=args.max_steps)
     t0 = time.perf_counter()
     placement = _placement(args)
     if placement == "blocked":
         _blocked_only(args)
     try:
-        doc = calibrate_report(spec, obstacles, rhos, seeds, workers=args.workers, placement=placement)
+        with _engine(args, len(seeds) * len(obstacles)) as engine:
+            doc = calibrate_report(spec, obstacles, rhos, seeds, workers=_workers(args), engine=engine, placement=placement)
     except ValueError as exc:
         raise CliError(f"calibration of {args.task} stopped: {exc}") from None
     doc["seconds"] = round(time.perf_counter() - t0, 1)
@@ -226,6 +263,8 @@ def _calibrate(args: argparse.Namespace) -> int:
 
 
 def _probe(args: argparse.Namespace) -> int:
+    if args.engine != "local" or args.ray_address is not None:
+        raise CliError("eval probe runs in this process; --engine ray and --ray-address apply to success, avoidance and calibrate")
     import numpy as np
     import torch
 
@@ -278,10 +317,22 @@ def _common(p: argparse.ArgumentParser, seed: int = 0) -> None:
     p.add_argument("--episodes", type=positive_int, default=20)
     p.add_argument("--seed", type=seed_arg, default=seed, help=f"first seed (default {seed}; evaluation uses 0+, calibration 500+, demos 1000+)")
     p.add_argument("--camera", choices=list(VIEWS), default="front", help="camera view")
-    p.add_argument("--workers", type=positive_int, default=1, help="worker processes")
+    p.add_argument("--workers", type=positive_int, default=None,
+                   help="worker processes (local engine, default 1) or Ray actors (ray engine, default: every CPU)")
+    p.add_argument("--engine", choices=["local", "ray"], default="local",
+                   help="local: a process pool on this machine; ray: one Ray task per scene, on a local Ray "
+                        "instance of --workers CPUs or the cluster at --ray-address (pip install -e '.[scale]'; docs/scale.md)")
+    p.add_argument("--ray-address", default=None, help="an existing Ray cluster (ray start --head prints it), with --engine ray")
     p.add_argument("--backend", choices=["auto", "onnx", "torch"], default="auto",
                    help="the closed loop's denoiser (auto: ONNX Runtime when it imports; exact gradients run torch)")
     add_json_flag(p)
+
+
+def _max_steps_arg(p: argparse.ArgumentParser) -> None:
+    from studio.cli.sim import positive_int
+
+    p.add_argument("--max-steps", type=positive_int, default=None,
+                   help="control steps per episode (default: the task's limit); a smoke run's cap")
 
 
 def register(commands, bench) -> None:
@@ -291,11 +342,13 @@ def register(commands, bench) -> None:
 
     s = sub.add_parser("success", help="success rate over seeded episodes")
     _common(s)
+    _max_steps_arg(s)
     s.add_argument("--perturb", choices=["clutter", "similar", "instance"], default=None)
     s.set_defaults(handler=_success)
 
     a = sub.add_parser("avoidance", help="success and collisions per guidance mode, with an obstacle")
     _common(a)
+    _max_steps_arg(a)
     a.add_argument("--obstacle", required=True, help="a category (bottle, box, kettle, phone, laptop, ...) or an .obj/.stl path")
     a.add_argument("--at", default=None, help="x,y of the obstacle (default: the --placement rule)")
     _placement_arg(a)
@@ -316,6 +369,7 @@ def register(commands, bench) -> None:
 
     c = sub.add_parser("calibrate", help="each guided mode's best rho on calibration seeds; --write records it in the checkpoint")
     _common(c, seed=500)
+    _max_steps_arg(c)
     c.add_argument("--obstacles", default="bottle,box,kettle,phone,laptop", help="categories or .obj/.stl paths, comma-separated")
     c.add_argument("--obstacle-scale", type=float, default=1.0, help="uniform scale of every obstacle")
     _placement_arg(c)
