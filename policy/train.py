@@ -4,6 +4,13 @@ Hyper-parameters follow diffusion_policy: AdamW (lr 1e-4, betas 0.95/0.999, weig
 1e-6), cosine decay after a linear warm-up, EMA with decay ``1 - (1 + step)^-0.75``
 capped at 0.9999. ``train`` writes into ``run_dir``: ``checkpoint/`` (EMA weights),
 ``log.jsonl`` (one line per epoch), ``loss.png`` and returns the checkpoint folder.
+
+Under ``accelerate launch`` with several processes (DDP; ``WORLD_SIZE`` > 1) each process
+takes a disjoint share of the same per-epoch permutation of the windows (``batch_size`` windows
+per process and step), DDP averages the gradients, every process updates the EMA on the
+synchronised weights, and only the main process writes the run folder; it adds
+``shares.json`` (the windows each process trained on in epoch 0). One process, the default,
+never imports accelerate.
 """
 
 from __future__ import annotations
@@ -12,6 +19,7 @@ import copy
 import dataclasses
 import json
 import math
+import os
 import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -95,6 +103,23 @@ def _init_model(init: str | Path, config: PolicyConfig) -> DiffusionPolicyModel:
     return model
 
 
+def process_rank() -> tuple[int, int]:
+    """(rank, number of processes) of this training process: (0, 1) unless launched by
+    ``accelerate launch`` / torchrun with several processes (read from their environment)."""
+    return int(os.environ.get("RANK", "0")), int(os.environ.get("WORLD_SIZE", "1"))
+
+
+class _Loss(nn.Module):
+    """The model's training loss as ``forward``, for DDP (which synchronises through forward)."""
+
+    def __init__(self, model: DiffusionPolicyModel) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        return self.model.compute_loss(batch)
+
+
 def _plot_loss(log: list[dict[str, Any]], path: Path) -> None:
     import matplotlib
 
@@ -163,6 +188,13 @@ def train(
     validate_episodes(episodes, key, config.state_dim, config.action_dim)
     if threads is not None:
         torch.set_num_threads(threads)
+    _, world = process_rank()
+    acc = None
+    if world > 1:
+        from accelerate import Accelerator
+
+        acc = Accelerator(cpu=not torch.cuda.is_available())  # no GPU: gloo over CPU processes
+    rank, main = (acc.process_index, acc.is_main_process) if acc else (0, True)
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(seed)
@@ -170,56 +202,94 @@ def train(
 
     model = build_model(episodes, config) if init is None else _init_model(init, config)
     model.train()
+    device = None
+    if acc is not None:
+        device = acc.device
+        model.to(device)  # before the EMA's copy, so both live on this process's device
     sampler = WindowSampler(
         episodes, visual_key=key, n_obs_steps=config.n_obs_steps, horizon=config.horizon,
         n_action_steps=config.n_action_steps, point_jitter=config.point_jitter, point_rot_z=config.point_rot_z,
     )
-    steps_per_epoch = max(1, math.ceil(len(sampler) / batch_size))
+    # Each process's share of an epoch's permutation (the tail of fewer than `world` windows is
+    # left out, a different one each epoch), so every process takes the same number of steps.
+    share = len(sampler) // world
+    if world > 1 and share < 1:
+        raise ValueError(f"{len(sampler)} training windows cannot be shared among {world} processes")
+    steps_per_epoch = max(1, math.ceil(share / batch_size))
     total = epochs * steps_per_epoch
     optim = torch.optim.AdamW(model.parameters(), lr=lr, betas=(0.95, 0.999), weight_decay=weight_decay)
     sched = torch.optim.lr_scheduler.LambdaLR(optim, cosine_with_warmup(min(warmup_steps, total // 10), total))
     ema = EMA(model)
     augment = config.point_jitter > 0 or config.point_rot_z > 0
+    loss_of: Callable[[dict[str, torch.Tensor]], torch.Tensor] = model.compute_loss
+    aug_rng = rng  # one process: one stream for batches and augmentation, as always
+    if acc is not None:
+        loss_of = acc.prepare_model(_Loss(model))  # DDP: gradients averaged over the processes
+        torch.manual_seed(seed + rank)  # weights are equal (DDP broadcasts rank 0's); noise differs
+        aug_rng = np.random.default_rng([seed, rank])
 
     log: list[dict[str, Any]] = []
     log_path = run_dir / "log.jsonl"
-    log_path.write_text("")
-    bar = tqdm(range(epochs), desc="train", disable=not progress)
+    if main:
+        log_path.write_text("")
+    bar = tqdm(range(epochs), desc="train", disable=not progress or not main)
     t0 = time.perf_counter()
+    seen: list[int] = []
     for epoch in bar:
-        order = rng.permutation(len(sampler))
+        order = rng.permutation(len(sampler))[rank:share * world:world]
         losses = []
         for s in range(steps_per_epoch):
-            batch = sampler.batch(order[s * batch_size : (s + 1) * batch_size], rng if augment else None)
-            loss = model.compute_loss({k: torch.as_tensor(v) for k, v in batch.items()})
+            windows = order[s * batch_size : (s + 1) * batch_size]
+            if epoch == 0 and acc is not None:
+                seen.extend(int(w) for w in windows)
+            batch = sampler.batch(windows, aug_rng if augment else None)
+            loss = loss_of({k: torch.as_tensor(v, device=device) for k, v in batch.items()})
             optim.zero_grad(set_to_none=True)
             loss.backward()
             optim.step()
             sched.step()
             ema.update(model)
             losses.append(loss.item())
-        record = {"epoch": epoch, "loss": float(np.mean(losses)), "lr": sched.get_last_lr()[0],
+        epoch_loss = float(np.mean(losses))
+        if acc is not None:  # the log holds the mean over all processes' windows
+            epoch_loss = float(acc.reduce(torch.tensor(epoch_loss, device=device), reduction="mean"))
+            if epoch == 0:
+                from accelerate.utils import gather_object
+
+                shares = gather_object([{"rank": rank, "windows": seen}])
+                if main:
+                    (run_dir / "shares.json").write_text(json.dumps({"processes": world, "epoch": 0, "shares": shares}))
+        record = {"epoch": epoch, "loss": epoch_loss, "lr": sched.get_last_lr()[0],
                   "ema_decay": ema.decay(), "seconds": round(time.perf_counter() - t0, 3)}
         log.append(record)
-        with log_path.open("a") as fh:
-            fh.write(json.dumps(record) + "\n")
+        if main:
+            with log_path.open("a") as fh:
+                fh.write(json.dumps(record) + "\n")
         bar.set_postfix(loss=f"{record['loss']:.4f}")
-        if checkpoint_every and (epoch + 1) % checkpoint_every == 0 and epoch + 1 < epochs:
-            summary = _summary(log, epochs, batch_size, seed, lr, len(sampler), len(episodes))
+        if main and checkpoint_every and (epoch + 1) % checkpoint_every == 0 and epoch + 1 < epochs:
+            summary = _summary(log, epochs, batch_size, seed, lr, len(sampler), len(episodes), world)
             save_checkpoint(ema.model, run_dir / "checkpoint", fp16=fp16_weights, extra={"training": summary})
             _plot_loss(log, run_dir / "loss.png")
-    _plot_loss(log, run_dir / "loss.png")
-    summary = _summary(log, epochs, batch_size, seed, lr, len(sampler), len(episodes))
+    summary = _summary(log, epochs, batch_size, seed, lr, len(sampler), len(episodes), world)
     if init is not None:
         summary["init"] = str(init)
-    return save_checkpoint(ema.model, run_dir / "checkpoint", fp16=fp16_weights, extra={"training": summary})
+    out = run_dir / "checkpoint"
+    if main:
+        _plot_loss(log, run_dir / "loss.png")
+        out = save_checkpoint(ema.model, out, fp16=fp16_weights, extra={"training": summary})
+    if acc is not None:
+        acc.wait_for_everyone()  # the checkpoint is complete when any process returns
+        acc.end_training()
+    return out
 
 
 def _summary(log: list[dict[str, Any]], epochs: int, batch_size: int, seed: int, lr: float,
-             windows: int, episodes: int) -> dict[str, Any]:
-    """The training record stored with a checkpoint (``epochs_done`` < ``epochs`` while running)."""
+             windows: int, episodes: int, processes: int = 1) -> dict[str, Any]:
+    """The training record stored with a checkpoint (``epochs_done`` < ``epochs`` while running;
+    ``batch_size`` is per process, ``processes`` of them)."""
     return {"epochs": epochs, "epochs_done": len(log), "batch_size": batch_size, "seed": seed, "lr": lr,
-            "windows": windows, "episodes": episodes, "final_loss": log[-1]["loss"], "seconds": log[-1]["seconds"]}
+            "windows": windows, "episodes": episodes, "final_loss": log[-1]["loss"], "seconds": log[-1]["seconds"],
+            "processes": processes}
 
 
-__all__ = ["train", "build_model", "EMA", "cosine_with_warmup"]
+__all__ = ["train", "build_model", "EMA", "cosine_with_warmup", "process_rank"]

@@ -8,6 +8,9 @@ nothing of the policy: the episodes of ``--task`` are read as arrays (the visual
 ``--obs``, ``state``, ``action``) and handed to :func:`policy.train`, which writes
 ``RUN_DIR/checkpoint`` (safetensors + JSON), ``log.jsonl`` and ``loss.png``. This command
 adds ``RUN_DIR/demos.json``: which store and which episodes the run was trained on.
+
+Under ``accelerate launch --num_processes N -m studio train ...`` (DDP on N GPUs or CPU
+processes; docs/scale.md) every process trains and only the main one writes and prints.
 """
 
 from __future__ import annotations
@@ -89,6 +92,9 @@ def _train(args: argparse.Namespace) -> int:
                            f"give at most {min(stored_size)}, got {args.image_size}")
         episodes = resize_images(episodes, args.image_size)
     import policy  # torch: only once the store is known to be usable
+    from policy.train import process_rank
+
+    main = process_rank()[0] == 0
     visual = episodes[0][VISUAL_KEYS[args.obs]]
     shape: dict[str, Any] = {"n_points": visual.shape[1]}
     if args.obs == "rgb":  # random crops of 90% a side, as diffusion_policy's 84 -> 76 and 240 -> 216
@@ -109,7 +115,8 @@ def _train(args: argparse.Namespace) -> int:
     provenance = {"store": info["path"], "task": args.task, "episodes": indices,
                   "steps": int(sum(len(e["action"]) for e in episodes)), "obs": args.obs,
                   "points": args.points, "image_size": args.image_size}
-    (run_dir / "demos.json").write_text(json.dumps(provenance, indent=2))
+    if main:
+        (run_dir / "demos.json").write_text(json.dumps(provenance, indent=2))
     try:
         checkpoint = policy.train(
             episodes, config, run_dir, epochs=args.epochs, batch_size=args.batch_size, seed=args.seed,
@@ -117,9 +124,11 @@ def _train(args: argparse.Namespace) -> int:
             checkpoint_every=args.checkpoint_every, fp16_weights=args.fp16, init=args.init,
         )
     except ValueError as exc:  # a bad --init checkpoint and the like: nothing was trained
-        if created:
+        if created and main:
             shutil.rmtree(run_dir, ignore_errors=True)  # leave no half-made run folder behind
         raise CliError(str(exc)) from None
+    if not main:
+        return 0  # the main process reports the run
     log = [json.loads(line) for line in (run_dir / "log.jsonl").read_text().splitlines() if line]
     doc = {
         "checkpoint": str(checkpoint),
@@ -130,6 +139,7 @@ def _train(args: argparse.Namespace) -> int:
         "epochs": args.epochs,
         "final_loss": log[-1]["loss"] if log else None,
         "seconds": log[-1]["seconds"] if log else None,
+        "processes": process_rank()[1],
     }
     emit(args, doc, f"trained {args.task} on {len(episodes)} episodes ({doc['steps']} steps), "
                     f"final loss {doc['final_loss']:.4f}; checkpoint: {checkpoint}")
