@@ -63,7 +63,8 @@ def test_dependency_direction(package: str) -> None:
 # studio's rooms: a module in the key may not import any module whose name starts with a value.
 ROOMS = {
     "studio.closed_loop": ("studio.web", "studio.cli", "studio.teleop", "studio.evaluation"),
-    "studio.evaluation": ("studio.web", "studio.cli", "studio.teleop"),
+    "studio.evaluation": ("studio.web", "studio.cli", "studio.teleop", "studio.scale"),
+    "studio.scale": ("studio.web", "studio.cli", "studio.teleop", "studio.closed_loop", "studio.skills", "studio.language"),
     "studio.skills": ("studio.web", "studio.cli", "studio.teleop", "studio.closed_loop", "studio.evaluation"),
     "studio.language": ("studio.web", "studio.cli", "studio.teleop", "studio.closed_loop", "studio.evaluation"),
     "studio.teleop": ("studio.web", "studio.cli"),
