@@ -191,8 +191,10 @@ def train(
     _, world = process_rank()
     acc = None
     if world > 1:
-        from accelerate import Accelerator
-
+        try:
+            from accelerate import Accelerator
+        except ImportError:
+            raise ValueError(f"training on {world} processes (WORLD_SIZE) needs accelerate: pip install -e '.[scale]'") from None
         acc = Accelerator(cpu=not torch.cuda.is_available())  # no GPU: gloo over CPU processes
     rank, main = (acc.process_index, acc.is_main_process) if acc else (0, True)
     run_dir = Path(run_dir)
