@@ -37,3 +37,27 @@ def small_config(**kw) -> PolicyConfig:
 
 def obs_batch(episodes: list[dict], b: int = 2, key: str = "point_cloud") -> dict[str, np.ndarray]:
     return {key: np.stack([episodes[0][key][:2]] * b), "state": np.stack([episodes[0]["state"][:2]] * b)}
+
+
+def reach_target_checkpoint(folder) -> str:
+    """An untrained micro policy for reach_target, normalised on two scripted episodes (64 points):
+    the cheapest checkpoint the eval commands accept. Returns its path."""
+    import policy
+    import sim
+    from policy.train import build_model
+
+    env = sim.Env("reach_target", n_points=64)
+    episodes = []
+    for seed in (1000, 1001):
+        obs = env.reset(seed)
+        expert = env.make_expert()
+        rows = {"point_cloud": [], "state": [], "action": []}
+        while (a := expert.act(obs)) is not None:
+            rows["point_cloud"].append(obs.points)
+            rows["state"].append(obs.state)
+            rows["action"].append(a)
+            obs, info = env.step(a)
+        episodes.append({k: np.asarray(v, np.float32) for k, v in rows.items()})
+    env.close()
+    config = policy.PolicyConfig(unet_preset="micro", n_points=64, task="reach_target")
+    return str(policy.save_checkpoint(build_model(episodes, config), folder / "checkpoint"))

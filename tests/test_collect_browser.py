@@ -14,6 +14,7 @@ import pytest
 from policy import PolicyConfig
 from studio.cli.studio import CHROMIUM, CHROMIUM_ARGS, COUNTER_JS
 from studio.web.app import Studio, default_env_factory, free_port
+from tests._wait import poll as _poll
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 TOKEN = "collect-browser-token"
@@ -36,13 +37,6 @@ def studio(tmp_path_factory):
     s.close()
 
 
-def _poll(cond, timeout: float = 30.0) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.1)
-    return False
 
 
 def _frame(page, path: str):

@@ -17,25 +17,12 @@ import pytest
 import policy
 import sim
 from policy.train import build_model
+from tests._policy_data import reach_target_checkpoint
 
 
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory) -> str:
-    env = sim.Env("reach_target", n_points=64)
-    episodes = []
-    for seed in (1000, 1001):
-        obs = env.reset(seed)
-        expert = env.make_expert()
-        rows = {"point_cloud": [], "state": [], "action": []}
-        while (a := expert.act(obs)) is not None:
-            rows["point_cloud"].append(obs.points)
-            rows["state"].append(obs.state)
-            rows["action"].append(a)
-            obs, info = env.step(a)
-        episodes.append({k: np.asarray(v, np.float32) for k, v in rows.items()})
-    config = policy.PolicyConfig(unet_preset="micro", n_points=64, task="reach_target")
-    model = build_model(episodes, config)
-    return str(policy.save_checkpoint(model, tmp_path_factory.mktemp("ckpt") / "checkpoint"))
+    return reach_target_checkpoint(tmp_path_factory.mktemp("ckpt"))
 
 
 def run(*args: str) -> subprocess.CompletedProcess:

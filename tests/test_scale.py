@@ -22,8 +22,7 @@ import numpy as np
 import pytest
 
 import policy
-import sim
-from policy.train import build_model
+from tests._policy_data import make_episodes, reach_target_checkpoint, small_config
 
 ROOT = Path(__file__).resolve().parents[1]
 if importlib.util.find_spec("ray") is None or importlib.util.find_spec("accelerate") is None:
@@ -36,21 +35,7 @@ SCENES = ("avoidance", "--task", "reach_target", "--obstacle", "box", "--at", "0
 
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory) -> str:
-    env = sim.Env("reach_target", n_points=64)
-    episodes = []
-    for seed in (1000, 1001):
-        obs = env.reset(seed)
-        expert = env.make_expert()
-        rows = {"point_cloud": [], "state": [], "action": []}
-        while (a := expert.act(obs)) is not None:
-            rows["point_cloud"].append(obs.points)
-            rows["state"].append(obs.state)
-            rows["action"].append(a)
-            obs, info = env.step(a)
-        episodes.append({k: np.asarray(v, np.float32) for k, v in rows.items()})
-    env.close()
-    config = policy.PolicyConfig(unet_preset="micro", n_points=64, task="reach_target")
-    return str(policy.save_checkpoint(build_model(episodes, config), tmp_path_factory.mktemp("ckpt") / "checkpoint"))
+    return reach_target_checkpoint(tmp_path_factory.mktemp("ckpt"))
 
 
 def _eval(*args: str) -> list[str]:
@@ -218,9 +203,6 @@ def test_training_on_two_processes_shares_windows_disjointly_and_writes_one_load
 
 
 def test_one_process_training_does_not_import_accelerate(tmp_path, monkeypatch):
-    sys.path.insert(0, str(ROOT / "tests"))
-    from _policy_data import make_episodes, small_config
-
     _forget(monkeypatch, "accelerate")
     policy.train(make_episodes(2, 16), small_config(), tmp_path, epochs=1, batch_size=8, progress=False, threads=1)
     assert "accelerate" not in sys.modules

@@ -12,6 +12,7 @@ from fastapi.testclient import TestClient
 from policy import PolicyConfig
 from studio.web.api import RedactTokens, make_check_token
 from studio.web.app import Studio, default_env_factory, free_port
+from tests._wait import poll as _wait
 
 TOKEN = "test-token-123"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
@@ -33,13 +34,6 @@ def http(studio):
         yield client
 
 
-def _wait(cond, timeout=30.0) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.05)
-    return False
 
 
 def test_read_endpoints_answer_viewers(http, studio) -> None:

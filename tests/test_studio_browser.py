@@ -6,7 +6,6 @@ The screenshot is saved to the test's tmp dir (``studio.png``) to be looked at.
 from __future__ import annotations
 
 import os
-import time
 
 import numpy as np
 import pytest
@@ -14,6 +13,7 @@ import pytest
 from policy import PolicyConfig
 from studio.cli.studio import CHROMIUM, CHROMIUM_ARGS, COUNTER_JS
 from studio.web.app import Studio, default_env_factory, free_port
+from tests._wait import poll as _poll
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 TOKEN = "browser-token"
@@ -32,13 +32,6 @@ def studio():
     s.close()
 
 
-def _poll(cond, timeout: float = 30.0) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.1)
-    return False
 
 
 def _input(page, label: str):

@@ -15,6 +15,7 @@ from scipy.spatial.transform import Rotation
 
 from studio.teleop.controller import TeleopController, TeleopLimits
 from studio.teleop.devices import DeviceUnavailable, SpaceMouse, start_spacemouse
+from tests._wait import poll
 
 
 class Clock:
@@ -253,15 +254,8 @@ def test_an_idle_loop_stops_stepping_until_input_or_a_viewer_wants_it(tmp_path):
         time.sleep(0.5)
         assert controller.env.step_count == before, "an idle loop kept stepping the simulation"
         controller.twist((0.5, 0, 0), (0, 0, 0), source="a")
-        assert _wait_for(lambda: controller.env.step_count > before), "input did not wake the loop"
+        assert poll(lambda: controller.env.step_count > before), "input did not wake the loop"
     finally:
         controller.close()
 
 
-def _wait_for(cond, timeout: float = 10.0) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.02)
-    return False
