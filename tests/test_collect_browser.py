@@ -80,7 +80,7 @@ def test_collect_takes_the_token_once_and_keys_in_the_3d_view_drive_the_arm(stud
             # W with the 3-D view focused: the arm moves forward (+x), as on the device page (at
             # 0.25 m/s while messages arrive; software WebGL starves the stream to a few Hz here)
             start = np.array(teleop.state_message()["ee_position"])
-            page.locator("#view").click(position={"x": 400, "y": 400})
+            page.locator("#view").click(position={"x": 120, "y": 600})  # the table, clear of viser's panel
             page.keyboard.down("KeyW")
             time.sleep(2.0)
             page.keyboard.up("KeyW")

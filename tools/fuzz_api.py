@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import importlib.util
 import json
 import os
 import re
@@ -67,9 +68,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 def st_command(args: argparse.Namespace, run: str, api: str, token: str | None, har: Path) -> list[str]:
     """The ``st run`` command line of one run (the token, when given, as a bearer header)."""
-    st = shutil.which("st", path=os.path.dirname(sys.executable)) or shutil.which("st")
-    if st is None:
-        raise SystemExit("schemathesis is not installed: `make fuzz` installs it (pip install -e '.[fuzz]')")
+    st = shutil.which("st", path=os.path.dirname(sys.executable)) or shutil.which("st") or "st"
     cmd = [st, "--config-file", str(CONFIG), "--no-color", "run", f"{api}/openapi.json",
            "--checks", "all", "--max-response-time", f"{args.max_response_time:g}",
            "--mode", RUNS[run]["mode"], "--max-examples", str(args.max_examples), "--workers", "1",
@@ -133,6 +132,8 @@ def fuzz(args: argparse.Namespace, run: str, out_dir: Path) -> dict[str, Any]:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    if importlib.util.find_spec("schemathesis") is None:
+        raise SystemExit("schemathesis is not installed: `make fuzz` installs it (pip install -e '.[fuzz]')")
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # so the studio child is stopped too
     out_dir = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="lan-o3dp-fuzz-"))
     out_dir.mkdir(parents=True, exist_ok=True)
