@@ -37,7 +37,7 @@ def _run(address: str, controller: TeleopController, rate_hz: float) -> dict:
         with lock:
             ticks.append((time.monotonic(), np.asarray(state["ee_target"], float)))
 
-    controller.add_listener(listener)
+    controller.add_listener(listener, owner="bench-watchdog")
     message = json.dumps({"type": "twist", "linear": [1.0, 0.0, 0.0], "angular": [0.0, 0.0, 0.0]})
     with connect(f"ws://{address}/ws/teleop?token={TOKEN}", max_queue=None) as ws:
         ws.send(json.dumps({"type": "reset", "seed": 0}))
@@ -53,7 +53,7 @@ def _run(address: str, controller: TeleopController, rate_hz: float) -> dict:
                 time.sleep(wait)
         last_sent = time.monotonic()
         time.sleep(1.0)
-    controller._listeners.remove(listener)
+    controller.remove_listeners("bench-watchdog")
     with lock:
         after = [(t, p) for t, p in ticks if t >= last_sent]
         before = [(t, p) for t, p in ticks if t < last_sent]
