@@ -163,6 +163,8 @@ def test_after_a_task_switch_and_a_reload_the_panel_works_and_shows_the_numbers_
             steps.fill("12")
             steps.press("Enter")
             assert _poll(lambda: httpx.get(f"{api}/api/guidance").json()["steps"] == 12)
+            panel = next(pn for pn in studio.panels.clients.values() if pn.authorised)
+            assert _poll(lambda: panel.controls["scrub"].max == 12), "the denoising-step scrubber does not span 12 steps"
             assert httpx.get(f"{api}/api/guidance").json()["rho"] == pytest.approx(0.75)
             # the rollout buttons act: start, then Reset clears the last episode's trail at once
             page.get_by_role("button", name="Start").click()

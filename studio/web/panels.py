@@ -196,7 +196,7 @@ class _ClientPanel:
             c["clouds"] = gui.add_checkbox("show clouds", scene.show_clouds)
             c["clean"] = gui.add_checkbox("show A_0|k (clean estimate)", scene.show_clean)
             c["scrub_on"] = gui.add_checkbox("hold denoising step", False)
-            c["scrub"] = gui.add_slider("denoising step", 0, 100, 1, 0)
+            c["scrub"] = gui.add_slider("denoising step", 0, studio.state.guidance.steps, 1, 0)  # 0..steps in use
         c["ob_add"].on_click(self.guard(lambda e: self._added(studio.state.add_obstacle(c["ob_cat"].value))))
         c["ob_mesh_add"].on_click(self.guard(lambda e: self._added(studio.state.add_obstacle(c["ob_mesh"].value.strip()))))
         c["distractor"].on_click(self.guard(lambda e: self._added(studio.state.add_distractor())))
@@ -349,6 +349,10 @@ class Panels:
             panels = [p for p in self.clients.values() if p.authorised and getattr(p, "guidance", None)]
         for panel in panels:
             guidance_panel.show(panel.guidance, g)
+            scrub = panel.controls.get("scrub")
+            if scrub is not None and scrub.max != g.steps:  # the scrubber spans the sampler's steps
+                scrub.value = min(scrub.value, g.steps)
+                scrub.max = g.steps
         if what == "reset" and self._gizmos:  # the obstacles they held may be gone (a task switch)
             for handle in self._gizmos.values():
                 handle.remove()
