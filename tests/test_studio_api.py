@@ -297,6 +297,28 @@ def test_scene_edits_reach_both_sides_and_a_new_checkpoint_loads_without_restart
     assert state.loop.n_inferences == 1
 
 
+def test_a_paused_studio_stops_sending_robot_poses_and_a_step_sends_them(studio) -> None:
+    """An idle studio re-sent both robots' unchanged poses 30 times a second (~20% of a core)."""
+    studio.runner.pause()
+    sent = []
+    robots = [nodes.robot for nodes in studio.scene.sides]
+    originals = [r.update_cfg for r in robots]
+    for i, r in enumerate(robots):
+        r.update_cfg = lambda cfg, i=i: (sent.append(i), originals[i](cfg))
+    try:
+        n = studio.scene.updates
+        assert _wait(lambda: studio.scene.updates > n + 3, 20)  # the interpolation has settled
+        sent.clear()
+        n = studio.scene.updates
+        assert _wait(lambda: studio.scene.updates > n + 10, 20)
+        assert sent == [], f"{len(sent)} unchanged robot poses re-sent while paused"
+        studio.runner.single_step()  # the Step button
+        assert _wait(lambda: set(sent) == {0, 1}, 30), "a control step moved no robot in the view"
+    finally:
+        for r in robots:
+            del r.update_cfg
+
+
 def test_uvicorn_access_log_never_prints_the_token(studio, capfd) -> None:
     import httpx
 

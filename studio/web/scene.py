@@ -292,6 +292,7 @@ class Scene:
         self._anim_start = 0.0
         self._anim_frame = -1
         self._prev_joints: list[np.ndarray] | None = None
+        self._sent_cfg: dict[int, np.ndarray] = {}  # per side, the robot configuration last sent to viser
         self._joints_from_wall = 0.0
         self._step_wall = 0.1  # measured wall seconds per control step
         self._camera_version = None
@@ -388,6 +389,7 @@ class Scene:
             self._version = frame.version
             self._frame_seq = -1
             self._anim_frame = -1
+            self._sent_cfg.clear()
         if frame.seq != self._frame_seq:
             self._new_frame(frame, now)
         self._interpolate_robot(frame, now)
@@ -448,7 +450,12 @@ class Scene:
         alpha = 1.0 if prev is None else min(1.0, (now - self._joints_from_wall) / max(self._step_wall, 1e-3))
         for i, nodes in enumerate(self.sides):
             q = cur[i] if prev is None or len(prev[i]) != len(cur[i]) else prev[i] + alpha * (cur[i] - prev[i])
-            nodes.robot.update_cfg(np.concatenate([q[:7], q[7:8]]))
+            cfg = np.concatenate([q[:7], q[7:8]])
+            sent = self._sent_cfg.get(i)
+            if sent is not None and sent.shape == cfg.shape and np.abs(sent - cfg).max() < 1e-6:
+                continue  # a paused or finished side: re-sending the same pose cost ~20% of a core
+            nodes.robot.update_cfg(cfg)
+            self._sent_cfg[i] = cfg
 
     def _animate(self, frame: Frame, now: float) -> None:
         inf = frame.inference
