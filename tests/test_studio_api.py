@@ -306,12 +306,14 @@ def test_a_paused_studio_stops_sending_robot_poses_and_a_step_sends_them(studio)
     for i, r in enumerate(robots):
         r.update_cfg = lambda cfg, i=i: (sent.append(i), originals[i](cfg))
     try:
-        n = studio.scene.updates
-        assert _wait(lambda: studio.scene.updates > n + 3, 20)  # the interpolation has settled
-        sent.clear()
-        n = studio.scene.updates
-        assert _wait(lambda: studio.scene.updates > n + 10, 20)
-        assert sent == [], f"{len(sent)} unchanged robot poses re-sent while paused"
+        def quiet() -> bool:  # ten scene updates without a robot pose sent
+            sent.clear()
+            n = studio.scene.updates
+            assert _wait(lambda: studio.scene.updates > n + 10, 20)
+            return not sent
+
+        # the step in progress and the view's interpolation toward it finish, then nothing is sent
+        assert _wait(quiet, 60), f"{len(sent)} unchanged robot poses re-sent in ten updates while paused"
         studio.runner.single_step()  # the Step button
         assert _wait(lambda: set(sent) == {0, 1}, 30), "a control step moved no robot in the view"
     finally:
