@@ -36,9 +36,11 @@ def rig(tmp_path_factory):
 
 
 def drive(controller, clock, linear=(0, 0, 0), angular=(0, 0, 0), ticks=10, source="a"):
+    """Stream a twist at 20 Hz (as the panel and the device page do) for ``ticks`` control ticks."""
     for _ in range(ticks):
-        controller.twist(linear, angular, source=source)
-        clock.t += 0.1
+        for _ in range(2):
+            controller.twist(linear, angular, source=source)
+            clock.t += 0.05
         controller.tick()
 
 
@@ -71,24 +73,51 @@ def test_deadzone_and_rescaling(rig):
 
 def test_watchdog_stops_the_target_when_twists_stop(rig):
     controller, clock = rig
-    w, v = controller.limits.watchdog_s, controller.limits.max_linear
-    assert w * v <= 0.03, "the target coasts at most 3 cm at the speed limit"
+    lim = controller.limits
+    w, v = lim.watchdog_s, lim.max_linear
+    assert lim.coast_s() * v <= 0.02, "the target coasts at most 2 cm at the speed limit"
     controller.reset(0)
     controller.tick()
     controller.twist((1, 0, 0), (0, 0, 0), source="a")
     x0 = controller.state_message()["ee_target"][0]
-    clock.t += w / 2
+    clock.t += w / 2  # before the ramp: full speed
     controller.tick()
     x1 = controller.state_message()["ee_target"][0]
     assert x1 - x0 == pytest.approx(v * w / 2, abs=1e-6)
     clock.t += w  # 1.5 watchdogs since the twist: this tick drives only to the deadline
     controller.tick()
     x2 = controller.state_message()["ee_target"][0]
-    assert x2 - x1 == pytest.approx(v * w / 2, abs=1e-6)  # to the deadline, not to now
+    # to the deadline, not to now, and slowing over the ramp: half of it at full speed
+    assert x2 - x1 == pytest.approx(v * (w - lim.ramp_s / 2 - w / 2), abs=1e-6)
+    assert x2 - x0 == pytest.approx(v * lim.coast_s(), abs=1e-6)
     clock.t += 0.1
     controller.tick()
     assert controller.state_message()["ee_target"][0] == x2
     assert not controller.state_message()["moving"]
+
+
+def test_a_twist_slows_over_the_watchdogs_ramp(rig):
+    """Inside the ramp the speed falls linearly: a tick ending halfway down moves 3/8 of a ramp."""
+    controller, clock = rig
+    lim = controller.limits
+    controller.reset(0)
+    controller.tick()
+    controller.twist((1, 0, 0), (0, 0, 0), source="a")
+    x0 = controller.state_message()["ee_target"][0]
+    clock.t += lim.watchdog_s - lim.ramp_s  # to the ramp's start
+    controller.tick()
+    x1 = controller.state_message()["ee_target"][0]
+    clock.t += lim.ramp_s / 2  # halfway down the ramp: speed 1 -> 0.5, mean 0.75
+    controller.tick()
+    x2 = controller.state_message()["ee_target"][0]
+    assert x1 - x0 == pytest.approx(lim.max_linear * (lim.watchdog_s - lim.ramp_s), abs=1e-6)
+    assert x2 - x1 == pytest.approx(lim.max_linear * 0.75 * lim.ramp_s / 2, abs=1e-6)
+    assert controller.state_message()["moving"]
+
+
+def test_limits_refuse_a_ramp_longer_than_the_watchdog():
+    with pytest.raises(ValueError, match="ramp_s"):
+        TeleopLimits(watchdog_s=0.1, ramp_s=0.2)
 
 
 def test_a_diagonal_twist_is_no_faster_than_the_speed_limit(rig):

@@ -6,7 +6,7 @@ server-side SpaceMouse (:mod:`studio.teleop.devices`), and pose goals from the v
 The control loop (:meth:`TeleopController.start`, ``env.control_hz`` = 10 Hz) integrates
 them with speed limits (0.25 m/s, 0.6 rad/s, diffusion_policy's values), a deadzone, a
 leash that keeps the target near the measured grasp point, and a watchdog that stops the
-arm when twists stop for 100 ms. Each tick sends one action to ``sim.Env.step``: the
+arm when twists stop for 80 ms. Each tick sends one action to ``sim.Env.step``: the
 commanded target (position 3, rotation 6-D 6, gripper 1), the representation the scripted
 expert records, so teleop and scripted demos train the same policy.
 
@@ -16,7 +16,7 @@ atomically through :class:`demos.store.DemoStore` with source ``teleop``.
 
 Timeline of one tick (``dt = 1 / control_hz``)::
 
-    inputs ── read twist (stale > 100 ms -> zero) ── target += v * dt ── record (obs_t, a_t)
+    inputs ── read twist (stale > 80 ms -> zero) ── target += v * dt ── record (obs_t, a_t)
           ── env.step(a_t) -> obs_{t+1}, success ── snapshot state ── listeners (viser)
 
 Threads: the 10 Hz loop, viser callbacks and the FastAPI WebSocket call in concurrently.
@@ -68,7 +68,13 @@ class TeleopLimits:
     max_angular: float = 0.6  # rad/s
     # Input shaping.
     deadzone: float = 0.05  # components below this are zero; the rest rescale to [0, 1]
-    watchdog_s: float = 0.1  # no twist for this long -> the arm stops (2.5 cm at the speed limit)
+    watchdog_s: float = 0.08  # no twist for this long -> the arm stops
+    # Over the watchdog's last ramp_s the twist's speed falls linearly to zero, so a stream that
+    # stops coasts (watchdog_s - ramp_s / 2) at the speed limit: 1.6 cm at 0.25 m/s, leaving room
+    # under the 3 cm safety figure for the time a message waits behind a physics step. A device
+    # that sends at 20 Hz or faster (the panel's hold; the device page sends at 50 Hz) stays
+    # above the ramp's start.
+    ramp_s: float = 0.03
     leash: float = 0.10  # metres the commanded target may lead the measured grasp point
     # One driver at a time: another source may take over after the driver idles this long.
     lease_s: float = 1.0
@@ -80,6 +86,23 @@ class TeleopLimits:
             raise ValueError(f"deadzone must lie in [0, 1), got {self.deadzone=}")
         if self.watchdog_s <= 0 or self.leash <= 0 or self.lease_s < 0:
             raise ValueError(f"got {self.watchdog_s=}, {self.leash=}, {self.lease_s=}; all must be positive")
+        if not 0 <= self.ramp_s <= self.watchdog_s:
+            raise ValueError(f"ramp_s must lie in [0, watchdog_s={self.watchdog_s}], got {self.ramp_s=}")
+
+    def coast_s(self) -> float:
+        """Seconds of full-speed motion a twist drives after it arrives, if none follows."""
+        return self.watchdog_s - self.ramp_s / 2
+
+    def driven(self, since: float) -> float:
+        """Full-speed seconds a twist drives in the first ``since`` seconds after its arrival
+        (negative ``since`` counts as full speed: the tick began before the message came)."""
+        hold = self.watchdog_s - self.ramp_s
+        if since <= hold:
+            return since
+        if since >= self.watchdog_s:
+            return self.coast_s()
+        left = (self.watchdog_s - since) / self.ramp_s  # the speed fraction at ``since``
+        return hold + self.ramp_s / 2 * (1.0 - left * left)
 
 
 class TeleopError(Exception):
@@ -219,7 +242,7 @@ class TeleopController:
         )
 
     def twist(self, linear: Any, angular: Any, *, source: str) -> None:
-        """Command a normalised twist (components in [-1, 1]) for the next 100 ms (the watchdog)."""
+        """Command a normalised twist (components in [-1, 1]) for the next 80 ms (the watchdog)."""
         v = _shape(np.concatenate([np.asarray(linear, float), np.asarray(angular, float)]), self.limits.deadzone)
         for part in (v[:3], v[3:]):  # the limits bound the speed, not each axis: a diagonal is no faster
             norm = float(np.linalg.norm(part))
@@ -324,13 +347,15 @@ class TeleopController:
         """Advance the commanded pose by one tick of input; returns (moving, driver)."""
         lim = self.limits
         # The watchdog: a twist drives the target for watchdog_s after the message that carried
-        # it, to the millisecond, however the ticks fall: this tick integrates only the part of
-        # its interval before that deadline.
+        # it (its speed ramping to zero over the last ramp_s), to the millisecond, however the
+        # ticks fall: this tick integrates only the part of its interval before that deadline.
         start = self._last_tick if math.isfinite(self._last_tick) else now - dt
         self._last_tick = now
         with self._inputs:
-            active = float(np.clip(min(now, self._twist_time + lim.watchdog_s) - start, 0.0, dt))
-            if active <= 0.0:
+            arrived = self._twist_time
+            active = lim.driven(now - arrived) - lim.driven(start - arrived) if math.isfinite(arrived) else 0.0
+            active = float(np.clip(active, 0.0, dt))
+            if start - arrived >= lim.watchdog_s:
                 self._twist = np.zeros(6)  # the stream stopped
             twist, goal, owner = self._twist.copy(), self._goal, self._owner
             closed = self._gripper_closed

@@ -58,6 +58,9 @@ def default_env_factory(*, n_points: int = 256, image_size: tuple[int, int] | No
     return lambda task: sim.Env(task, n_points=n_points, image_size=image_size)
 
 
+GIL_SWITCH_INTERVAL_S = 0.0005  # the studio process's (benchmarks of its routes use it too)
+
+
 def _leave_a_core_for_the_view() -> None:
     """Inference gets all cores but one: torch's worker threads otherwise starve viser's sender
     thread and the scene thread (measured on 2 cores: the page got ~5 updates/s)."""
@@ -68,7 +71,7 @@ def _leave_a_core_for_the_view() -> None:
     torch.set_num_threads(max(1, (os.cpu_count() or 2) - 1))
     # Many threads share the GIL (inference, physics, scene, viser's sender, uvicorn): a short
     # switch interval keeps torch's per-op GIL hand-offs from queueing behind 5 ms slices.
-    sys.setswitchinterval(0.0005)
+    sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
 
 
 def _has(module: str) -> bool:
