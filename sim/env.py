@@ -68,7 +68,8 @@ class SceneObject:
 class ObstacleRequest:
     """An obstacle for an episode: a category (or a mesh file) and where to put it.
 
-    ``at`` None places it by the documented rule (:meth:`Env.auto_obstacle_xy`).
+    ``at`` None places it by the documented rule (:meth:`Env.auto_obstacle_xy`); with
+    ``clear_robot`` the rule also keeps it clear of the robot at rest (the ``slide_clear`` rule).
     """
 
     category: str = "box"
@@ -76,27 +77,31 @@ class ObstacleRequest:
     at: tuple[float, float] | None = None
     scale: float = 1.0
     orientation: tuple[float, float, float, float] | None = None  # xyzw; None: as built (upright, yaw 0)
+    clear_robot: bool = False
 
     def to_dict(self) -> dict:
         d = {"category": self.category, "mesh_path": self.mesh_path, "at": self.at, "scale": self.scale}
         if self.orientation is not None:
             d["orientation"] = list(self.orientation)
+        if self.clear_robot:
+            d["clear_robot"] = True
         return d
 
     @classmethod
-    def parse(cls, spec: str, at: tuple[float, float] | None = None, scale: float = 1.0) -> "ObstacleRequest":
+    def parse(cls, spec: str, at: tuple[float, float] | None = None, scale: float = 1.0,
+              *, clear_robot: bool = False) -> "ObstacleRequest":
         """A category from the vocabulary or a path to an OBJ/STL file, uniformly scaled by ``scale``."""
         if not (isinstance(scale, (int, float)) and math.isfinite(scale) and scale > 0):
             raise ValueError(f"obstacle scale must be a positive number, got {scale!r}")
         if spec.lower().endswith((".obj", ".stl")):
             if not Path(spec).is_file():
                 raise ValueError(f"obstacle mesh file {spec!r} does not exist")
-            return cls(category="mesh", mesh_path=spec, at=at, scale=float(scale))
+            return cls(category="mesh", mesh_path=spec, at=at, scale=float(scale), clear_robot=clear_robot)
         if spec not in CATEGORIES:
             raise ValueError(
                 f"unknown obstacle {spec!r}: give a category ({', '.join(CATEGORIES)}) or an .obj/.stl path"
             )
-        return cls(category=spec, at=at, scale=float(scale))
+        return cls(category=spec, at=at, scale=float(scale), clear_robot=clear_robot)
 
 
 @dataclass
@@ -277,7 +282,7 @@ class Env:
                 return xy
         return None
 
-    def auto_obstacle_xy(self, name: str, clearance: float = 0.03) -> np.ndarray:
+    def auto_obstacle_xy(self, name: str, clearance: float = 0.03, *, clear_robot: bool = False) -> np.ndarray:
         """The documented placement rule for obstacles (applied to the object ``name``).
 
         Start at the midpoint of the expert's transfer path (grasp -> place; for a
@@ -285,7 +290,9 @@ class Env:
         geometry comes within ``clearance`` (3 cm) of any target's (pybullet's closest
         points), slide it along the path's perpendicular in 1 cm steps, alternating
         sides. So the obstacle stands in the way of the demonstrated motion, while the
-        targets stay free to grasp and place.
+        targets stay free to grasp and place. ``clear_robot`` (the ``slide_clear`` rule) also
+        keeps the same clearance from the robot at rest, its fixed base included: an obstacle
+        that touches the pedestal before anything moves is a contact no plan can avoid.
         """
         start, end = self.task.path_endpoints(self)
         mid = 0.5 * (start + end)
@@ -293,6 +300,8 @@ class Env:
         perp = np.array([-d[1], d[0]]) / max(np.linalg.norm(d), 1e-9)
         body = self._get(name).body
         targets = [self._get(t).body for t in self.task.target_names(self)]
+        if clear_robot:
+            targets.append(self.robot.body)
         z = self._rest_height(name)
         for k in range(80):
             offset = (k + 1) // 2 * 0.01 * (1 if k % 2 else -1)
@@ -301,7 +310,8 @@ class Env:
             p.performCollisionDetection(physicsClientId=self.cid)
             if not any(p.getClosestPoints(body, t, clearance, physicsClientId=self.cid) for t in targets):
                 return xy
-        raise ValueError(f"no place for obstacle {name!r} within 40 cm of the path that keeps {clearance} m from the targets")
+        raise ValueError(f"no place for obstacle {name!r} within 40 cm of the path that keeps {clearance} m from the targets"
+                         + (" and the robot" if clear_robot else ""))
 
     def _add_obstacle(self, req: ObstacleRequest, index: int) -> str:
         name = self.unique_name("obstacle" if req.category == "mesh" else req.category)
@@ -313,7 +323,7 @@ class Env:
         if req.at is not None:
             self.move_object(name, (req.at[0], req.at[1], self._rest_height(name)))
         else:
-            self.auto_obstacle_xy(name)
+            self.auto_obstacle_xy(name, clear_robot=req.clear_robot)
         return name
 
     def add_obstacle(self, spec: str | ObstacleRequest, at: tuple[float, float] | None = None) -> str:

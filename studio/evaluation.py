@@ -175,6 +175,39 @@ def blocked_spec(spec: EvalSpec, obstacle: str, start: int, n: int) -> tuple[Eva
     return replace(spec, obstacle=obstacle, at=None, scenes=scenes), [v.seed for v in accepted], record
 
 
+def slide_clear_spec(spec: EvalSpec, obstacle: str, start: int, n: int) -> tuple[EvalSpec, list[int], dict[str, Any]]:
+    """``spec`` with ``obstacle`` placed by the slide rule kept clear of the robot at rest
+    (``slide_clear``) on the first ``n`` seeds from ``start`` where the rule finds a place; a
+    seed where none is within reach is skipped, never moved elsewhere. Returns the spec, those
+    seeds and the placement record for the report, as :func:`blocked_spec` does."""
+    from sim import Env, ObstacleRequest
+
+    request = ObstacleRequest.parse(obstacle, scale=spec.obstacle_scale, clear_robot=True)
+    env = Env(spec.task, render=False)
+    accepted: list[tuple[int, dict[str, Any]]] = []
+    rejected: list[dict[str, Any]] = []
+    try:
+        seed = start
+        while len(accepted) < n and seed < start + 10 * n + 20:
+            try:
+                env.reset(seed, obstacles=[request])
+            except ValueError as exc:
+                rejected.append({"seed": seed, "reason": str(exc)})
+            else:
+                xy = env.object_position(env.names_by_role("obstacle")[0])[:2]
+                accepted.append((seed, replace(request, at=(round(float(xy[0]), 4), round(float(xy[1]), 4))).to_dict()))
+            seed += 1
+    finally:
+        env.close()
+    if len(accepted) < n:
+        raise ValueError(f"the slide_clear rule placed {obstacle!r} clear of the robot in only {len(accepted)} of "
+                         f"{len(accepted) + len(rejected)} {spec.task} scenes from seed {start}; asked for {n}: "
+                         "use fewer episodes or --placement slide")
+    record = {"rule": "slide_clear", "tried": len(accepted) + len(rejected),
+              "accepted": [{"seed": s, "at": r["at"]} for s, r in accepted], "rejected": rejected}
+    return replace(spec, obstacle=obstacle, at=None, scenes=tuple(accepted)), [s for s, _ in accepted], record
+
+
 def avoidance_report(spec: EvalSpec, seeds: Sequence[int], *, workers: int = 1, engine: Any = None,
                      placement: dict[str, Any] | None = None) -> dict[str, Any]:
     """Per mode, success and collisions over ``seeds``; ``placement`` (from :func:`blocked_spec`)
@@ -213,8 +246,9 @@ def calibrate_report(spec: EvalSpec, obstacles: Sequence[str], rhos: Sequence[fl
     Every (mode, rho) pair is one member of the same batched closed loop, so the grid meets
     the same scenes and noise. Ties go to the smaller rho (the gentler push). ``spec.modes``
     are the guided modes to calibrate; ``spec.guidance`` holds one override dict for all.
-    ``placement`` ``blocked``: per obstacle, the first ``len(seeds)`` accepted blocked-path
-    scenes from ``seeds[0]`` on (the evaluation's rule on the calibration seeds).
+    ``placement`` ``blocked`` (or ``slide_clear``): per obstacle, the first ``len(seeds)``
+    accepted scenes of that rule from ``seeds[0]`` on (the evaluation's rule on the calibration
+    seeds).
     """
     members = [(m, float(r)) for m in spec.modes for r in rhos]
     common = spec.guidance[0] if spec.guidance else {}
@@ -226,6 +260,8 @@ def calibrate_report(spec: EvalSpec, obstacles: Sequence[str], rhos: Sequence[fl
         these = list(seeds)
         if placement == "blocked":
             sub, these, _ = blocked_spec(sub, obstacle, these[0], len(these))
+        elif placement == "slide_clear":
+            sub, these, _ = slide_clear_spec(sub, obstacle, these[0], len(these))
         used_seeds[obstacle] = these
         for recs in run_episodes(sub, these, workers=workers, engine=engine):
             for (m, r), rec in zip(members, recs):

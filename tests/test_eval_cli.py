@@ -136,3 +136,16 @@ def test_closed_loop_feeds_the_baselines_their_own_observation(obs_type):
     loop.run(3)
     assert loop.n_inferences == 1 and loop.figures()[0].step == 3
     env.close()
+
+
+def test_slide_clear_takes_the_first_scenes_it_can_place_and_lists_the_rest():
+    from studio.evaluation import EvalSpec, slide_clear_spec
+
+    spec = EvalSpec(task="tape_to_drawer", checkpoint="unused: placement only")
+    placed, seeds, record = slide_clear_spec(spec, "kettle", 0, 3)
+    assert len(seeds) == 3 and seeds == sorted(seeds) and record["rule"] == "slide_clear"
+    tried = sorted(seeds + [r["seed"] for r in record["rejected"]])
+    assert tried == list(range(seeds[-1] + 1)) and record["tried"] == len(tried)  # none skipped silently
+    assert all("and the robot" in r["reason"] for r in record["rejected"])
+    scenes = dict(placed.scenes)
+    assert sorted(scenes) == seeds and all(s["clear_robot"] and s["at"] is not None for s in scenes.values())

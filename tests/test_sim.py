@@ -363,6 +363,35 @@ def test_automatic_obstacle_sits_on_the_path_clear_of_targets():
     assert sum(hits) >= 2
 
 
+def test_slide_clear_keeps_the_obstacle_off_the_robot_where_slide_does_not() -> None:
+    """tape_to_drawer's transfer passes the pedestal: the slide rule leaves the kettle within
+    3 cm of the robot in many scenes (touching in some, a contact no plan avoids); slide_clear
+    keeps it 3 cm clear of the robot and the targets, or says there is no such place."""
+    from sim import ObstacleRequest
+
+    env = sim.Env("tape_to_drawer", render=False)
+    near_robot, placed, refused = 0, 0, 0
+    for seed in range(8):
+        env.reset(seed, obstacles=[ObstacleRequest.parse("kettle")])
+        p.performCollisionDetection(physicsClientId=env.cid)
+        kettle = env.objects[env.names_by_role("obstacle")[0]].body
+        near_robot += bool(p.getClosestPoints(kettle, env.robot.body, 0.029, physicsClientId=env.cid))
+        try:
+            env.reset(seed, obstacles=[ObstacleRequest.parse("kettle", clear_robot=True)])
+        except ValueError as exc:
+            assert "the targets and the robot" in str(exc)
+            refused += 1
+            continue
+        placed += 1
+        p.performCollisionDetection(physicsClientId=env.cid)
+        kettle = env.objects[env.names_by_role("obstacle")[0]].body
+        for body in [env.robot.body] + [env.objects[t].body for t in env.task.target_names(env)]:
+            assert not p.getClosestPoints(kettle, body, 0.029, physicsClientId=env.cid), f"seed {seed}"
+        assert env.scene_description()["obstacles"][0]["clear_robot"] is True
+    env.close()
+    assert near_robot >= 2 and placed >= 2, (near_robot, placed, refused)
+
+
 def test_an_obstacle_against_the_fixed_base_is_counted_as_the_base_part() -> None:
     from sim import ObstacleRequest
 

@@ -150,7 +150,7 @@ def _blocked_only(args: argparse.Namespace) -> None:
 
 def _avoidance(args: argparse.Namespace) -> int:
     from sim import ObstacleRequest
-    from studio.evaluation import EvalSpec, avoidance_report, blocked_spec
+    from studio.evaluation import EvalSpec, avoidance_report, blocked_spec, slide_clear_spec
 
     _engine_flags(args)
     ckpt = _check(args)
@@ -170,14 +170,17 @@ def _avoidance(args: argparse.Namespace) -> int:
         g = dict(common, **({"rho": rho} if rho is not None else {}))
         _validate(mode, g)
         guidance.append(g)
+    rule = _placement(args)
     spec = EvalSpec(task=args.task, checkpoint=ckpt, camera=args.camera, obstacle=args.obstacle, at=at,
                     obstacle_scale=args.obstacle_scale, modes=tuple(modes), guidance=tuple(guidance), backend=args.backend,
                     max_steps=args.max_steps)
     t0 = time.perf_counter()
-    if at is None and _placement(args) == "blocked":
-        _blocked_only(args)
+    if at is None and rule in ("blocked", "slide_clear"):
+        if rule == "blocked":
+            _blocked_only(args)
+        pick = blocked_spec if rule == "blocked" else slide_clear_spec
         try:
-            spec, seeds, placement = blocked_spec(spec, args.obstacle, args.seed, args.episodes)
+            spec, seeds, placement = pick(spec, args.obstacle, args.seed, args.episodes)
             with _engine(args, len(seeds)) as engine:
                 doc = avoidance_report(spec, seeds, workers=_workers(args), engine=engine, placement=placement)
         except ValueError as exc:
@@ -381,11 +384,12 @@ def register(commands, bench) -> None:
 
 
 def _placement_arg(a: argparse.ArgumentParser) -> None:
-    a.add_argument("--placement", choices=["blocked", "slide"], default=None,
+    a.add_argument("--placement", choices=["blocked", "slide", "slide_clear"], default=None,
                    help="blocked (the default for pour, brush, tape_to_drawer): on the expert's transfer path, only "
                         "scenes where the expert touches it and a detour does not, --episodes accepted scenes from "
                         "--seed on; slide (the default for tasks without a transfer): the earlier rule, the path's "
-                        "midpoint slid 3 cm clear of the targets (the documents before the blocked-path scenes)")
+                        "midpoint slid 3 cm clear of the targets (the documents before the blocked-path scenes); "
+                        "slide_clear: the slide rule kept 3 cm clear of the robot at rest too (its fixed base)")
 
 
 def _guidance_args(a: argparse.ArgumentParser) -> None:
