@@ -336,6 +336,24 @@ def unseen_meshes() -> list[tuple[str, str]]:
             for m in UNSEEN_MESHES]
 
 
+# tape_to_drawer's kettle on the slide rule kept clear of the robot at rest (slide_clear): the
+# slide scenes above stand it against the pedestal in 7 of 30, touched in every step whatever
+# the plan. The first 30 scenes the rule places from seed 0, the same three modes.
+def project_slide_clear() -> list[tuple[str, str]]:
+    return [("tape_to_drawer_project_avoid_kettle_slide_clear",
+             "eval avoidance --task tape_to_drawer --checkpoint studio/checkpoints/tape_to_drawer --obstacle kettle "
+             f"--placement slide_clear --seed 0 --episodes {PROJECT_EPISODES} --modes none,clean,project --json")]
+
+
+# Issue 19's own check, as it is worded: the kettle on tape_to_drawer and pour over seeds 40-49,
+# unguided against project. The blocked-path rule places pour's kettle in 2 of seeds 40-99 only,
+# so both run on the slide rule the issue was written against.
+def project_shown() -> list[tuple[str, str]]:
+    return [(f"{t}_project_shown_kettle", f"eval avoidance --task {t} --checkpoint studio/checkpoints/{t} --obstacle kettle "
+                                          "--placement slide --seed 40 --episodes 10 --modes none,project --json")
+            for t in ("tape_to_drawer", "pour")]
+
+
 def blocked_project() -> list[tuple[str, str]]:
     cmds = []
     for t, o, placement in PROJECT_SETTINGS:
@@ -378,6 +396,8 @@ GROUPS = {
     "blocked_project": blocked_project,
     "blocked_project_more": blocked_project_more,
     "unseen_meshes": unseen_meshes,
+    "project_slide_clear": project_slide_clear,
+    "project_shown": project_shown,
 }
 
 
