@@ -56,93 +56,108 @@ def _check_known(cls: type, data: Mapping[str, Any]) -> None:
         raise ValueError(f"unknown {cls.__name__} field(s) {unknown}; known fields are {sorted(known)}")
 
 
+def _spec(default: Any, kind: str, *, choices: tuple[str, ...] = (), optional: bool = False, unit: str = "",
+          **bounds: float) -> Any:
+    """A GuidanceParams field with its checks as metadata: ``kind`` (number, integer, flag or
+    choice), the ``choices``, whether None is allowed, the unit, and bounds in JSON Schema's
+    words (``ge``, ``gt``, ``le``). ``__post_init__`` checks from it and the studio's API derives
+    its model and OpenAPI bounds from it, so the two cannot drift."""
+    return field(default=default, metadata={"kind": kind, "choices": choices, "optional": optional, "unit": unit,
+                                            "bounds": bounds})
+
+
+def _range_words(bounds: Mapping[str, float]) -> str:
+    lo = f"[{bounds['ge']:g}" if "ge" in bounds else f"({bounds['gt']:g}" if "gt" in bounds else ""
+    hi = f"{bounds['le']:g}]" if "le" in bounds else ""
+    if lo and hi:
+        return f"in {lo}, {hi}"
+    if lo:
+        return (">= " if lo[0] == "[" else "> ") + lo[1:]
+    return f"<= {hi[:-1]}" if hi else ""
+
+
+def _field_problem(value: Any, meta: Mapping[str, Any]) -> str | None:
+    """What ``value`` must be instead, for a field with the checks ``meta`` (None: it is fine)."""
+    kind, bounds = meta["kind"], meta["bounds"]
+    if value is None and meta["optional"]:
+        return None
+    if kind == "choice":
+        return None if value in meta["choices"] else f"one of {meta['choices']}"
+    if kind == "flag":
+        return None if isinstance(value, bool) else "true or false"
+    words = ["an integer" if kind == "integer" else "a finite number", _range_words(bounds)]
+    if meta["unit"]:
+        words.append(f"({meta['unit']})")
+    what = " ".join(w for w in words if w) + (" or None" if meta["optional"] else "")
+    if kind == "integer" and (not isinstance(value, int) or isinstance(value, bool)):
+        return what
+    if kind == "number" and _bad_number(value):
+        return what
+    inside = (value >= bounds.get("ge", -math.inf) and value > bounds.get("gt", -math.inf)
+              and value <= bounds.get("le", math.inf))
+    return None if inside else what
+
+
 @dataclass(frozen=True)
 class GuidanceParams:
     """Cost guidance of the sampler (paper Algorithms 1 and 2; docs/design.md's schema).
 
     The cost is ``D = sum_i relu(q_star - ||pos_i - C_ob||)`` over the trajectory's
     waypoint positions in world metres; the step moves each waypoint by ``rho`` metres
-    per unit of world-frame gradient (see docs/policy.md).
+    per unit of world-frame gradient (see docs/policy.md). Each field carries its own checks
+    (:func:`guidance_field_specs`), which the studio's API schema is derived from.
     """
 
     # Which trajectory the cost is evaluated on: none, the noisy A_k, or the clean A_0|k.
-    mode: str = "clean"
+    mode: str = _spec("clean", "choice", choices=GUIDANCE_MODES)
     # Guidance scale in metres (world-frame displacement per unit gradient per step).
     # Default: the best DDIM-16 clean/cheap value on the controlled problem (docs/policy.md).
-    rho: float = 0.01
+    rho: float = _spec(0.01, "number", unit="metres", ge=0.0)
     # Safety distance in metres: waypoints closer than this to C_ob are pushed away.
-    q_star: float = 0.10
+    q_star: float = _spec(0.10, "number", unit="metres", ge=0.0)
     # Measure distances in the table plane only (x, y), as in the paper's real-robot runs.
-    xy_only: bool = False
+    xy_only: bool = _spec(False, "flag")
     # "exact": autograd through the network; "cheap": skip the network's Jacobian.
-    grad: str = "cheap"
+    grad: str = _spec("cheap", "choice", choices=GRAD_KINDS)
     # Sampler used at inference, and its number of denoising steps.
-    scheduler: str = "ddim"
-    steps: int = 16
+    scheduler: str = _spec("ddim", "choice", choices=SCHEDULERS)
+    steps: int = _spec(16, "integer", ge=1, le=1000)
     # Per-waypoint gradient-norm clip (world units); None = no clipping.
-    clip: float | None = None
+    clip: float | None = _spec(None, "number", optional=True, gt=0.0)
     # Guide only the last `window` denoising steps; None = all steps.
-    window: int | None = None
+    window: int | None = _spec(None, "integer", optional=True, ge=1)
     # Guide the final denoising step too (False = the paper's "w/o last step" ablation).
-    last_step: bool = True
+    last_step: bool = _spec(True, "flag")
     # "ee": distances from the end-effector's waypoints (the paper's cost); "carried": from the
     # end effector and the held object's cloud, moved rigidly with each waypoint's pose, so
     # Q* becomes a clearance from the object's surface instead of a radius around the grasp.
-    cost: str = "ee"
+    cost: str = _spec("ee", "choice", choices=COST_KINDS)
     # "once": one C_ob per inference, nearest to the current end effector (the paper);
     # "per_waypoint": each waypoint's nearest obstacle point, so a trajectory that runs past
     # the far side of a large obstacle is pushed from the side it runs through.
-    c_ob: str = "once"
+    c_ob: str = _spec("once", "choice", choices=C_OB_KINDS)
     # Mode "project" (beyond the paper): metres every part that moves with the robot (grasp
     # point, held object, arm links) keeps from the obstacle's points after the correction.
-    margin: float = 0.04
+    margin: float = _spec(0.04, "number", unit="metres", gt=0.0, le=0.3)
     # Smoothness beta of the correction's metric M = I + beta L^T L (0: waypoint by waypoint).
-    smooth: float = 20.0
+    smooth: float = _spec(20.0, "number", ge=0.0, le=1000.0)
     # Keep the detour side chosen at the first intrusion between inferences.
-    hysteresis: bool = True
+    hysteresis: bool = _spec(True, "flag")
     # Check the arm's links too (spheres through inverse kinematics of each waypoint).
-    arm: bool = True
+    arm: bool = _spec(True, "flag")
     # Executed action steps while a correction is active; None = the policy's own.
-    execute: int | None = None
+    execute: int | None = _spec(None, "integer", optional=True, ge=1, le=64)
     # Measure each obstacle with the volume behind its visible surface (the camera sees only its
     # front), not its visible points alone. Off by default: on 16 blocked scenes it cost more
     # successes (wider detours that pour beside the pan) than the contacts it saved.
-    fill: bool = False
+    fill: bool = _spec(False, "flag")
 
     def __post_init__(self) -> None:
-        if self.mode not in GUIDANCE_MODES:
-            raise ValueError(f"guidance mode must be one of {GUIDANCE_MODES}, got {self.mode=!r}")
-        if self.grad not in GRAD_KINDS:
-            raise ValueError(f"guidance grad must be one of {GRAD_KINDS}, got {self.grad=!r}")
-        if self.scheduler not in SCHEDULERS:
-            raise ValueError(f"guidance scheduler must be one of {SCHEDULERS}, got {self.scheduler=!r}")
-        if self.cost not in COST_KINDS:
-            raise ValueError(f"guidance cost must be one of {COST_KINDS}, got {self.cost=!r}")
-        if self.c_ob not in C_OB_KINDS:
-            raise ValueError(f"guidance c_ob must be one of {C_OB_KINDS}, got {self.c_ob=!r}")
-        for name in ("rho", "q_star"):
-            value = getattr(self, name)
-            if _bad_number(value) or value < 0:
-                raise ValueError(f"guidance {name} must be a finite number >= 0 (metres), got {name}={value!r}")
-        if not isinstance(self.steps, int) or isinstance(self.steps, bool) or not 1 <= self.steps <= 1000:
-            raise ValueError(f"guidance steps must be an integer in 1..1000, got {self.steps=!r}")
-        if self.clip is not None and (_bad_number(self.clip) or self.clip <= 0):
-            raise ValueError(f"guidance clip must be a finite number > 0 or None, got {self.clip=!r}")
-        if self.window is not None and (
-            not isinstance(self.window, int) or isinstance(self.window, bool) or self.window < 1
-        ):
-            raise ValueError(f"guidance window must be a positive integer or None, got {self.window=!r}")
-        if _bad_number(self.margin) or not 0 < self.margin <= 0.3:
-            raise ValueError(f"guidance margin must be metres in (0, 0.3], got {self.margin=!r}")
-        if _bad_number(self.smooth) or not 0 <= self.smooth <= 1000:
-            raise ValueError(f"guidance smooth must be a number in 0..1000, got {self.smooth=!r}")
-        if self.execute is not None and (
-            not isinstance(self.execute, int) or isinstance(self.execute, bool) or not 1 <= self.execute <= 64
-        ):
-            raise ValueError(f"guidance execute must be an integer in 1..64 or None, got {self.execute=!r}")
-        for name in ("xy_only", "last_step", "hysteresis", "arm", "fill"):
-            if not isinstance(getattr(self, name), bool):
-                raise ValueError(f"guidance {name} must be true or false, got {name}={getattr(self, name)!r}")
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            problem = _field_problem(value, f.metadata)
+            if problem is not None:
+                raise ValueError(f"guidance {f.name} must be {problem}, got {f.name}={value!r}")
 
     @property
     def active(self) -> bool:
@@ -175,10 +190,15 @@ class GuidanceParams:
         """Build from a mapping; missing keys take defaults, unknown keys are an error."""
         _check_known(cls, data)
         values = dict(data)
-        for name in ("rho", "q_star", "clip", "margin", "smooth"):
-            if isinstance(values.get(name), int) and not isinstance(values.get(name), bool):
+        for name, meta in guidance_field_specs().items():
+            if meta["kind"] == "number" and isinstance(values.get(name), int) and not isinstance(values.get(name), bool):
                 values[name] = float(values[name])
         return cls(**values)
+
+
+def guidance_field_specs() -> dict[str, Mapping[str, Any]]:
+    """Per GuidanceParams field, its checks: kind, choices, optional, unit and bounds."""
+    return {f.name: f.metadata for f in dataclasses.fields(GuidanceParams)}
 
 
 @dataclass

@@ -454,7 +454,11 @@ def test_every_guidance_bound_is_in_openapi_and_its_edges_are_taken(http) -> Non
         return next((a for a in p.get("anyOf", []) if a.get("type") != "null"), p)
 
     cases = []
-    for name in ("rho", "q_star", "steps", "clip", "window", "margin", "smooth", "execute"):
+    from policy.config import guidance_field_specs
+
+    numeric = [n for n, m in guidance_field_specs().items() if m["kind"] in ("number", "integer")]
+    assert {"rho", "q_star", "steps", "clip", "window", "margin", "smooth", "execute"} <= set(numeric)
+    for name in numeric:  # every bounded field of the one schema, however many it grows
         s = schema(name)
         assert {"minimum", "exclusiveMinimum"} & set(s), (name, s)
         integer = s["type"] == "integer"

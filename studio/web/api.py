@@ -21,7 +21,6 @@ import logging
 import math
 import re
 import secrets
-import typing
 from pathlib import Path
 from typing import Annotated, Any, Literal, Optional
 
@@ -34,8 +33,7 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, create_model
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 import web_assets
-from policy import GUIDANCE_MODES, GuidanceParams
-from policy.config import C_OB_KINDS, COST_KINDS
+from policy import GuidanceParams
 from studio.language import MAX_CHARS
 
 WEB_ASSETS = Path(web_assets.__file__).resolve().parent  # the device page (package data of the distribution)
@@ -58,41 +56,24 @@ def _integer(**bounds: Any) -> Any:
     return Annotated[int, Field(**bounds), BeforeValidator(_integral)]
 
 
-def _guidance_field_type(name: str, hint: Any) -> Any:
-    if name == "mode":
-        return Literal[GUIDANCE_MODES]  # type: ignore[valid-type]
-    if name == "grad":
-        return Literal["exact", "cheap"]
-    if name == "scheduler":
-        return Literal["ddpm", "ddim"]
-    if name == "cost":
-        return Literal[COST_KINDS]  # type: ignore[valid-type]
-    if name == "c_ob":
-        return Literal[C_OB_KINDS]  # type: ignore[valid-type]
-    bounds = GUIDANCE_BOUNDS.get(name, {})
-    if hint is int:
-        return _integer(**bounds)
-    if hint == Optional[int]:
-        return Optional[_integer(**bounds)]
-    if bounds:
-        inner = Annotated[float, Field(**bounds)]
-        return Optional[inner] if hint == Optional[float] else inner
-    return hint
+# What the API takes narrower than the guidance schema: a rho past 10 m or a Q* past 1 m is no
+# guidance anyone can watch, and a 1000-step inference would hold the studio for minutes. The
+# panel offers these ranges; every other bound is the schema's own (policy.guidance_field_specs).
+API_NARROWING: dict[str, dict[str, float]] = {"rho": {"le": 10.0}, "q_star": {"le": 1.0}, "steps": {"le": 100}}
 
 
-# Every bound GuidanceParams checks, as pydantic bounds: they appear in OpenAPI (minimum, maximum,
-# exclusiveMinimum), so a value the documented schema allows is one the studio takes. The API
-# narrows rho, q_star and steps to what the panel offers (a 1000-step inference would run minutes).
-GUIDANCE_BOUNDS: dict[str, dict[str, Any]] = {
-    "rho": {"ge": 0.0, "le": 10.0},
-    "q_star": {"ge": 0.0, "le": 1.0},
-    "steps": {"ge": 1, "le": 100},
-    "clip": {"gt": 0.0},
-    "window": {"ge": 1},  # null guides every step
-    "margin": {"gt": 0.0, "le": 0.3},
-    "smooth": {"ge": 0.0, "le": 1000.0},
-    "execute": {"ge": 1, "le": 64},  # null: the policy's own
-}
+def _guidance_field_type(name: str, meta: Any) -> Any:
+    """The pydantic type of one GuidanceParams field, from the schema's own checks: bounds land
+    in OpenAPI (minimum, maximum, exclusiveMinimum), so a value the documented schema allows is
+    one the studio takes."""
+    kind = meta["kind"]
+    if kind == "choice":
+        return Literal[meta["choices"]]  # type: ignore[valid-type]
+    if kind == "flag":
+        return bool
+    bounds = {**meta["bounds"], **API_NARROWING.get(name, {})}
+    inner = _integer(**bounds) if kind == "integer" else Annotated[float, Field(**bounds)]
+    return Optional[inner] if meta["optional"] else inner
 
 
 def _validate_through_schema(self: BaseModel) -> BaseModel:
@@ -102,10 +83,9 @@ def _validate_through_schema(self: BaseModel) -> BaseModel:
 
 def _guidance_model() -> type[BaseModel]:
     """A pydantic model derived field by field from :class:`policy.GuidanceParams`."""
-    hints = typing.get_type_hints(GuidanceParams)
     fields: dict[str, Any] = {}
     for f in dataclasses.fields(GuidanceParams):
-        fields[f.name] = (_guidance_field_type(f.name, hints[f.name]), Field(f.default))
+        fields[f.name] = (_guidance_field_type(f.name, f.metadata), Field(f.default))
     return create_model(
         "Guidance",
         # strict: `seed: false` or `last_step: 0` is a type error, not a coerced value
