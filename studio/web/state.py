@@ -98,6 +98,23 @@ def default_scene(task: str) -> tuple[int, list[Any]]:
 SPEEDS = {"real time": 1.0, "slow motion (1/4)": 0.25, "as fast as possible": 0.0}
 
 
+def release_freed_memory_later(delay_s: float = 2.0) -> None:
+    """Hand the memory a reset freed back to the OS once the views have been sent the new scene
+    (``delay_s`` later). glibc keeps freed blocks in its per-thread arenas: under ten viewers the
+    studio's resident size grew in 14-31 MB steps at resets and stayed there. A no-op where
+    ``malloc_trim`` does not exist (not glibc)."""
+    import ctypes
+    import ctypes.util
+
+    try:
+        trim = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim
+    except (OSError, AttributeError):
+        return
+    timer = threading.Timer(delay_s, trim, args=(0,))
+    timer.daemon = True
+    timer.start()
+
+
 @dataclass(frozen=True)
 class PolicySource:
     """Where the running model came from: a checkpoint folder, or untrained random weights."""
@@ -325,6 +342,7 @@ class StudioState:
         finally:
             self.cancel.clear()
         self.notify("reset")
+        release_freed_memory_later()
 
     def _reset(self, seed: int | None) -> None:
         with self.lock:
