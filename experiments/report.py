@@ -602,8 +602,8 @@ def last_step_pairs() -> str:
 
 # The project mode (issue 19, beyond the paper): (task, obstacle) of the 30-scene documents.
 PROJECT_SETTINGS = (("pour", "bottle"), ("brush", "kettle"), ("tape_to_drawer", "kettle"))
-PROJECT_MORE = (("pour", "phone"), ("pour", "box"), ("pour", "kettle"), ("tape_to_drawer", "bottle"),
-                ("pour", "mesh_cone"), ("pour", "mesh_l_bracket"), ("pour", "mesh_capsule"))
+PROJECT_MORE = (("tape_to_drawer", "kettle_slide_clear"), ("pour", "phone"), ("pour", "box"), ("pour", "kettle"),
+                ("tape_to_drawer", "bottle"), ("pour", "mesh_cone"), ("pour", "mesh_l_bracket"), ("pour", "mesh_capsule"))
 NO_OBSTACLE_SUCCESS = {"pour": "pour_success", "brush": "brush_success", "tape_to_drawer": "tape_to_drawer_success"}
 
 
@@ -630,6 +630,7 @@ def project_table() -> str:
         n = len(eps)
         modes = [r["mode"] for r in eps[0]]
         rule = doc["placement"]["rule"]
+        o = o if o.startswith("mesh_") else doc["obstacle"]
         for i, m in enumerate(modes):
             recs = [ep[i] for ep in eps]
             parts: dict[str, int] = {}
@@ -669,6 +670,31 @@ def project_table() -> str:
         out.append("| task | no obstacle | project, blocked scenes | points |\n|---|---|---|---|")
         out += rows
     return "\n".join(out)
+
+
+def project_shown_table() -> str:
+    """Issue 19's own check: the kettle on seeds 40-49 (slide rule), unguided against project."""
+    out = ["| task | mode | success | collision-free | success and collision-free | contact steps by part |",
+           "|---|---|---|---|---|---|"]
+    found = False
+    for t in ("tape_to_drawer", "pour"):
+        doc = load(f"{t}_project_shown_kettle")
+        if not doc:
+            out.append(f"| {t} | not run | | | | |")
+            continue
+        found = True
+        eps, n = doc["per_episode"], len(doc["per_episode"])
+        for i, m in enumerate(r["mode"] for r in eps[0]):
+            recs = [ep[i] for ep in eps]
+            parts: dict[str, int] = {}
+            for r in recs:
+                for k, v in r["collision_parts"].items():
+                    parts[k] = parts.get(k, 0) + v
+            both = sum(r["success"] and r["collision_free"] for r in recs)
+            out.append(f"| {t} | {m} | {rate_ci(sum(r['success'] for r in recs), n)} | "
+                       f"{rate_ci(sum(r['collision_free'] for r in recs), n)} | **{rate_ci(both, n)}** | "
+                       f"{', '.join(f'{k} {v}' for k, v in parts.items() if v) or 'none'} |")
+    return "\n".join(out) if found else "Not run (`python experiments/run.py project_shown`)."
 
 
 def project_ablation_table() -> str:
@@ -734,6 +760,7 @@ SECTIONS = {
     "spinning_latency": spinning_latency,
     "project": project_table,
     "project_ablation": project_ablation_table,
+    "project_shown": project_shown_table,
 }
 
 
