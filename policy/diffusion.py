@@ -47,10 +47,16 @@ IMAGE = "img"
 STATE = "state"
 ACTION = "action"
 
+FUSED_LOOP = "fused_loop"  # SampleResult.extra: the whole loop ran as one backend call
+
 OBS_KEY = {"points": POINTS, "scene": SCENE_POINTS, "rgb": IMAGE}
 
 # A denoiser backend: (A_k (B, Ta, Da), timestep (B,), global_cond (B, G)) -> (B, Ta, Da).
 Denoiser = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
+# A whole unguided denoising loop in one call (a backend's ``fused_loop(scheduler, steps)``):
+# (A_T (B, Ta, Da), global_cond (B, G)) -> (A_0 (B, Ta, Da), A_k (K, B, Ta, Da) entering each step,
+# A_0|k (K, B, Ta, Da) at each step), all normalised.
+FusedLoop = Callable[[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor, torch.Tensor]]
 # The arm's link spheres of one member's plan: (member, plan (Ta, Da) world) -> (Ta, S, 3) offsets of
 # the sphere centres from each waypoint's grasp point (the caller's inverse kinematics), or None.
 ArmSpheres = Callable[[int, np.ndarray], "np.ndarray | None"]
@@ -122,7 +128,8 @@ class SampleResult:
 
     ``sampled`` holds the plans as denoised, before a ``project`` member's correction (the same
     array as ``actions`` when no member projects); ``projection`` per member what the correction
-    did (None for members that do not project, or see no obstacle)."""
+    did (None for members that do not project, or see no obstacle). ``extra[FUSED_LOOP]``: whether
+    the backend ran every denoising step in one call."""
 
     actions: np.ndarray
     history: SampleHistory | None = None
@@ -291,6 +298,8 @@ class DiffusionPolicyModel(nn.Module):
             seed: one int (every member shares A_T and every z), one per member, or None (random).
             return_history: also return the :class:`SampleHistory`.
             denoiser: inference backend for steps that need no network gradient (default torch).
+                One with a ``fused_loop(scheduler, steps)`` (:mod:`policy.backends`) runs the
+                whole loop in one call when no member is guided during denoising.
             cond: precomputed conditioning from :meth:`encode_obs` (skips the encoder).
             carried: ``(B, J, 3)`` the held object's points in each member's end-effector frame
                 (:func:`policy.guidance.carried_offsets`; pad with zeros; ``J = 0`` when nothing
@@ -326,6 +335,69 @@ class DiffusionPolicyModel(nn.Module):
 
         a_k = torch.cat([torch.randn((1, cfg.horizon, cfg.action_dim), generator=g) for g in gens])  # A_T
         timesteps = [int(t) for t in scheduler.timesteps]
+        fused = self._fused_loop(denoiser, m, len(timesteps))
+        if fused is not None:
+            if cancel is not None and cancel():
+                raise InferenceCancelled(f"cancelled before denoising step 0 of {len(timesteps)}")
+            a_k, hist = self._denoise_fused(fused, a_k, cond, m, return_history)
+        else:
+            a_k, hist = self._denoise_steps(net, scheduler, timesteps, a_k, cond, m, gens, return_history, cancel)
+
+        # 5. the project members' plans moved out of their margins
+        actions = norm.unnormalize(a_k).numpy()
+        sampled = actions
+        projections: list[Projection | None] = [None] * b
+        if any(p.projects for p in m.params) and m.cloud is not None:
+            sampled = actions.copy()
+            actions, projections = self._project(actions, m, arm, sides, anchors)
+        history = None
+        if return_history:
+            a_ks, a0s, costs, guideds = (np.stack(x) for x in zip(*hist))
+            history = SampleHistory(timesteps=np.asarray(timesteps), a_k=a_ks, a0=a0s, cost=costs, guided=guideds,
+                                    guidance=[p.to_dict() for p in m.params],
+                                    c_ob=None if m.c_ob is None else m.c_ob.numpy())
+        return SampleResult(actions=actions, history=history, sampled=sampled, projection=projections,
+                            extra={FUSED_LOOP: fused is not None})
+
+    @staticmethod
+    def _fused_loop(denoiser: Any, m: "_Members", n_steps: int) -> FusedLoop | None:
+        """The backend's one-call loop when it has one and no member is guided at any step."""
+        if denoiser is None or not hasattr(denoiser, "fused_loop"):
+            return None
+        if any(p.guides_step(i, n_steps) for p in m.params for i in range(n_steps)):
+            return None
+        return denoiser.fused_loop(m.params[0].scheduler, n_steps)
+
+    def _denoise_fused(self, fused: FusedLoop, a_t: torch.Tensor, cond: torch.Tensor, m: "_Members",
+                       return_history: bool) -> tuple[torch.Tensor, list[tuple[np.ndarray, ...]]]:
+        """Every (unguided) step in one call: ``A_0`` and the history rows of :meth:`_denoise_steps`."""
+        norm = self.action_normalizer
+        a_0, a_ks, a0s = fused(a_t, cond.detach())
+        hist: list[tuple[np.ndarray, ...]] = []
+        if return_history:
+            unguided = np.zeros(a_t.shape[0], dtype=bool)
+            for a_k, x0 in zip(norm.unnormalize(a_ks), norm.unnormalize(a0s)):
+                hist.append((a_k.numpy(), x0.numpy(), self._history_cost(m, x0), unguided))
+        return a_0, hist
+
+    @staticmethod
+    def _history_cost(m: "_Members", x0_world: torch.Tensor,
+                      on_clean: tuple[torch.Tensor | None, torch.Tensor] | None = None) -> np.ndarray:
+        """``(B,)`` the hinge cost of the clean estimate, NaN without an obstacle."""
+        if m.c_ob is None:
+            return np.full(x0_world.shape[0], np.nan)
+        if on_clean is None:
+            body = m.body(x0_world[..., 3:9])
+            on_clean = (body, m.c_ob_on(x0_world[..., :3], body))
+        return hinge_cost(x0_world[..., :3], on_clean[1], m.q_star, m.xy_only, on_clean[0]).numpy()
+
+    def _denoise_steps(self, net: Any, scheduler: Any, timesteps: list[int], a_k: torch.Tensor, cond: torch.Tensor,
+                       m: "_Members", gens: list[torch.Generator], return_history: bool,
+                       cancel: Callable[[], bool] | None) -> tuple[torch.Tensor, list[tuple[np.ndarray, ...]]]:
+        """The loop one step at a time (guidance on the steps that need it): ``A_0`` and per step
+        ``(A_k, A_0|k, cost, guided)`` in world units when ``return_history``."""
+        b = a_k.shape[0]
+        norm = self.action_normalizer
         hist: list[tuple[np.ndarray, ...]] = []
         for i, t in enumerate(timesteps):
             if cancel is not None and cancel():
@@ -355,25 +427,10 @@ class DiffusionPolicyModel(nn.Module):
                 g = clip_per_waypoint(g, m.clip) * (m.rho * guided.to(g.dtype))[:, None, None]
                 a_prev = a_prev - g / norm.half_range
             if return_history:
-                cost = np.full(b, np.nan) if on_clean is None else hinge_cost(
-                    x0_world[..., :3], on_clean[1], m.q_star, m.xy_only, on_clean[0]).numpy()
+                cost = self._history_cost(m, x0_world, on_clean)
                 hist.append((norm.unnormalize(a_k.detach()).numpy(), x0_world.numpy(), cost, guided.numpy()))
             a_k = a_prev.detach()
-
-        # 5. the project members' plans moved out of their margins
-        actions = norm.unnormalize(a_k).numpy()
-        sampled = actions
-        projections: list[Projection | None] = [None] * b
-        if any(p.projects for p in m.params) and m.cloud is not None:
-            sampled = actions.copy()
-            actions, projections = self._project(actions, m, arm, sides, anchors)
-        history = None
-        if return_history:
-            a_ks, a0s, costs, guideds = (np.stack(x) for x in zip(*hist))
-            history = SampleHistory(timesteps=np.asarray(timesteps), a_k=a_ks, a0=a0s, cost=costs, guided=guideds,
-                                    guidance=[p.to_dict() for p in m.params],
-                                    c_ob=None if m.c_ob is None else m.c_ob.numpy())
-        return SampleResult(actions=actions, history=history, sampled=sampled, projection=projections)
+        return a_k, hist
 
     def _project(self, actions: np.ndarray, m: "_Members", arm: ArmSpheres | None, sides: Sequence[Any] | None,
                  anchors: np.ndarray | None) -> tuple[np.ndarray, list[Projection | None]]:

@@ -50,7 +50,11 @@ class FiLMResidualBlock1D(nn.Module):
 
     def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
         """``x (B, C_in, T)``, ``cond (B, cond_dim)`` -> ``(B, C_out, T)``."""
-        scale, bias = self.film(cond).unsqueeze(-1).chunk(2, dim=1)  # (B, C_out, 1) each
+        return self.modulated(x, self.film(cond))
+
+    def modulated(self, x: torch.Tensor, film: torch.Tensor) -> torch.Tensor:
+        """:meth:`forward` from the FiLM output ``film (B, 2 C_out)`` (``self.film(cond)``)."""
+        scale, bias = film.unsqueeze(-1).chunk(2, dim=1)  # (B, C_out, 1) each
         y = self.block1(x) * scale + bias
         return self.block2(y) + self.skip(x)
 
@@ -96,16 +100,29 @@ class ConditionalUnet1D(nn.Module):
 
     def forward(self, sample: torch.Tensor, timestep: torch.Tensor, global_cond: torch.Tensor) -> torch.Tensor:
         """``sample (B, Ta, Da)``, ``timestep (B,)``, ``global_cond (B, G)`` -> ``(B, Ta, Da)``."""
-        x = sample.transpose(1, 2)  # (B, Da, Ta)
         cond = torch.cat([self.step_encoder(timestep), global_cond], dim=-1)
+        return self.forward_film(sample, [block.film(cond) for block in self.film_blocks()])
+
+    def film_blocks(self) -> list[FiLMResidualBlock1D]:
+        """The residual blocks in the order :meth:`forward_film` takes their FiLM outputs."""
+        blocks = [b for res1, res2, _ in self.down for b in (res1, res2)] + list(self.mid)
+        return blocks + [b for res1, res2, _ in self.up for b in (res1, res2)]
+
+    def forward_film(self, sample: torch.Tensor, films: list[torch.Tensor]) -> torch.Tensor:
+        """:meth:`forward` from every block's FiLM output (``block.film(cond)``, in
+        :meth:`film_blocks` order). The FiLM input ``[step ; global_cond]`` enters each block
+        through a Mish and a linear map, so an exported loop of a fixed schedule computes the
+        global part once per inference and holds each step's part as a constant."""
+        x = sample.transpose(1, 2)  # (B, Da, Ta)
+        films = iter(films)
         skips = []
         for res1, res2, down in self.down:
-            x = res2(res1(x, cond), cond)
+            x = res2.modulated(res1.modulated(x, next(films)), next(films))
             skips.append(x)
             x = down(x)
         for res in self.mid:
-            x = res(x, cond)
+            x = res.modulated(x, next(films))
         for res1, res2, up in self.up:
             x = torch.cat([x, skips.pop()], dim=1)
-            x = up(res2(res1(x, cond), cond))
+            x = up(res2.modulated(res1.modulated(x, next(films)), next(films)))
         return self.final(x).transpose(1, 2)

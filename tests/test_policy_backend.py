@@ -1,4 +1,5 @@
-"""The ONNX Runtime backend gives the same samples as eager torch (within float tolerance)."""
+"""The ONNX Runtime and OpenVINO backends give the same samples as eager torch (within float tolerance),
+and the one-graph DDIM loop is taken exactly when no member is guided during denoising."""
 
 from __future__ import annotations
 
@@ -6,8 +7,9 @@ import numpy as np
 import pytest
 import torch
 
-from policy import GuidanceParams, build_model
+from policy import GuidanceParams, InferenceCancelled, build_model
 from policy.backends import OnnxDenoiser, make_denoiser
+from policy.diffusion import FUSED_LOOP
 from tests._policy_data import make_episodes, obs_batch, small_config
 
 
@@ -56,3 +58,80 @@ def test_spinning_is_a_session_setting_that_leaves_the_samples_alone(model_and_b
     assert quiet.session.get_session_options().get_session_config_entry(entry) == "0"
     x, t, cond = torch.randn(2, 16, 10), torch.tensor([3, 70]), torch.randn(2, model.config.global_cond_dim)
     assert torch.allclose(quiet(x, t, cond), spinning(x, t, cond), atol=1e-6)
+
+
+# ----- the whole DDIM loop as one graph -----
+
+@pytest.fixture(scope="module")
+def loop_backends(model_and_backend):
+    model = model_and_backend[0]
+    backends = {"onnx-loop": make_denoiser(model, "onnx-loop", threads=1)}
+    try:
+        backends["openvino-loop"] = make_denoiser(model, "openvino-loop", threads=1)
+    except ImportError:
+        pass
+    return backends
+
+
+def _sample(model, guidance, denoiser=None, steps=8, history=True):
+    eps = make_episodes()
+    c_ob = np.array([0.5, 0.0, 0.1])  # near the trajectory, so the history's costs are not all zero
+    return model.sample(obs_batch(eps), guidance=guidance, c_ob=c_ob, seed=[4, 5], denoiser=denoiser,
+                        return_history=history, obstacle_cloud=np.tile(c_ob, (2, 4, 1)))
+
+
+@pytest.mark.parametrize("backend", ["onnx-loop", "openvino-loop"])
+@pytest.mark.parametrize("guidance", ["none", "project+none", "rho0"])
+def test_one_graph_loop_gives_the_per_step_torch_samples_and_history(model_and_backend, loop_backends,
+                                                                     backend, guidance) -> None:
+    if backend not in loop_backends:
+        pytest.skip("openvino is not installed")
+    model = model_and_backend[0]
+    g = {"none": GuidanceParams(mode="none", steps=8),
+         "project+none": [GuidanceParams(mode="project", steps=8), None],
+         "rho0": GuidanceParams(mode="clean", rho=0.0, steps=8)}[guidance]  # rho 0 guides nothing
+    ref = _sample(model, g)
+    out = _sample(model, g, loop_backends[backend])
+    assert out.extra[FUSED_LOOP] and not ref.extra[FUSED_LOOP]
+    np.testing.assert_allclose(out.actions, ref.actions, atol=1e-4)
+    np.testing.assert_allclose(out.sampled, ref.sampled, atol=1e-4)
+    h, r = out.history, ref.history
+    np.testing.assert_array_equal(h.timesteps, r.timesteps)
+    for name in ("a_k", "a0", "cost"):
+        np.testing.assert_allclose(getattr(h, name), getattr(r, name), atol=1e-4, err_msg=name)
+    assert h.a_k.shape == (8, 2, 16, 10) and not h.guided.any() and np.isfinite(h.cost).all()
+
+
+@pytest.mark.parametrize("mode, grad, window", [
+    ("noisy", "exact", None), ("clean", "cheap", None), ("clean", "exact", None), ("clean", "cheap", 2),
+])
+def test_a_member_guided_during_denoising_keeps_the_per_step_path(model_and_backend, loop_backends,
+                                                                  mode, grad, window) -> None:
+    model = model_and_backend[0]
+    g = [GuidanceParams(mode=mode, grad=grad, rho=0.02, q_star=10.0, steps=8, window=window), None]
+    ref = _sample(model, g)
+    out = _sample(model, g, loop_backends["onnx-loop"])
+    assert not out.extra[FUSED_LOOP]
+    assert out.history.guided[:, 0].sum() == (window or 8) and not out.history.guided[:, 1].any()
+    np.testing.assert_allclose(out.actions, ref.actions, atol=1e-4)
+
+
+def test_ddpm_and_the_per_step_onnx_backend_keep_the_per_step_path(model_and_backend, loop_backends) -> None:
+    model, per_step = model_and_backend
+    ddpm = GuidanceParams(mode="none", scheduler="ddpm", steps=10)
+    ref = _sample(model, ddpm)
+    out = _sample(model, ddpm, loop_backends["onnx-loop"])
+    assert not out.extra[FUSED_LOOP]
+    np.testing.assert_allclose(out.actions, ref.actions, atol=1e-4)
+    assert not _sample(model, GuidanceParams(mode="none", steps=8), per_step).extra[FUSED_LOOP]
+
+
+def test_one_graph_loop_without_history_and_cancelled(model_and_backend, loop_backends) -> None:
+    model = model_and_backend[0]
+    g = GuidanceParams(mode="none", steps=8)
+    out = _sample(model, g, loop_backends["onnx-loop"], history=False)
+    assert out.history is None and out.extra[FUSED_LOOP]
+    np.testing.assert_allclose(out.actions, _sample(model, g, history=False).actions, atol=1e-4)
+    with pytest.raises(InferenceCancelled, match="step 0"):
+        model.sample(obs_batch(make_episodes()), guidance=g, seed=1, denoiser=loop_backends["onnx-loop"],
+                     cancel=lambda: True)
