@@ -68,6 +68,33 @@ def _held_offsets(batch: int, n: int = 64) -> np.ndarray:
     return np.repeat(pts[None], batch, axis=0)
 
 
+# The one-graph backends' other settings. They and the one-graph backends at their defaults are
+# timed on the rows a backend can change: the unguided ones (the whole loop in one call), noisy
+# and the cheap gradient with the paper's cost (per-step calls); the exact gradient runs the
+# torch network on every backend.
+LOOP_VARIANTS = (("onnx-loop", {"threads": 1}), ("onnx-loop", {"spinning": False}),
+                 ("openvino-loop", {"threads": 1}), ("openvino-loop", {"precision": "bf16"}))
+
+
+def _variants(backends: tuple[str, ...], spinning: tuple[bool, ...], threads: int) -> list[tuple[str, dict, bool]]:
+    """``(backend, settings, every row)`` to time: torch, onnx per spinning setting, each one-graph
+    backend at its defaults and in :data:`LOOP_VARIANTS`."""
+    out = [("torch", {}, True)] if "torch" in backends else []
+    out += [("onnx", {"spinning": spin}, True) for spin in spinning if "onnx" in backends]
+    for backend in (b for b in backends if b.endswith("-loop")):
+        out.append((backend, {}, False))
+        out += [(backend, settings, False) for name, settings in LOOP_VARIANTS if name == backend]
+    return out
+
+
+def _openvino_missing() -> str | None:
+    try:
+        import openvino  # noqa: F401
+    except ImportError:
+        return "openvino is not installed (`pip install openvino`, part of `make setup`)"
+    return None
+
+
 def bench_policy(*, preset: str = "default", threads: int = 2, repeats_ddim: int = 20, repeats_ddpm: int = 5,
                  backends: tuple[str, ...] = BACKENDS, schedulers: tuple[str, ...] = ("ddpm", "ddim"),
                  spinning: tuple[bool, ...] = (True,)) -> dict[str, Any]:
@@ -75,7 +102,11 @@ def bench_policy(*, preset: str = "default", threads: int = 2, repeats_ddim: int
 
     Clean-mode rows come with each cost (``ee``; ``carried``, 64 held points) and each ``c_ob``
     (``once``; ``per_waypoint``, a full obstacle cloud). ``spinning``: ONNX Runtime's thread
-    spinning settings to time (one set of onnx rows each, marked ``"spinning"``)."""
+    spinning settings to time (one set of onnx rows each, marked ``"spinning"``). The one-graph
+    backends (``*-loop``) time DDIM only (their loop is DDIM's), at their defaults and in each of
+    :data:`LOOP_VARIANTS` (rows marked ``"intra_op_threads"``, ``"spinning"`` or ``"precision"``);
+    a row marked ``"history": true`` also records the denoising history, as the studio does.
+    ``"encoder"``: the observation encoder's share (torch, once per inference). The openvino rows are left out, with a note in ``"skipped"``, when openvino is missing."""
     torch.set_num_threads(threads)
     model = _untrained_model(preset)
     cfg = model.config
@@ -88,63 +119,94 @@ def bench_policy(*, preset: str = "default", threads: int = 2, repeats_ddim: int
     held = _held_offsets(2)
     info = {"preset": preset, "down_dims": list(cfg.down_dims),
             "params": sum(p.numel() for p in model.parameters()), "gflop_per_forward": round(gflop_per_forward(model), 4)}
-    variants = [(b, None) for b in backends if b != "onnx"] + [("onnx", spin) for spin in spinning if "onnx" in backends]
+    skipped = {}
+    if any(b.startswith("openvino") for b in backends) and (why := _openvino_missing()):
+        skipped = {b: why for b in backends if b.startswith("openvino")}
+        backends = tuple(b for b in backends if b not in skipped)
     results = []
-    for backend, spin in variants:
-        denoiser = make_denoiser(model, backend, threads=threads, spinning=bool(spin))
+    for backend, settings, every in _variants(backends, spinning, threads):
+        denoiser = make_denoiser(model, backend, **{"threads": threads, **settings})
+        marks = {"intra_op_threads": settings["threads"]} if "threads" in settings else {}
+        if backend.startswith("onnx"):
+            marks["spinning"] = settings.get("spinning", True)
+        if "precision" in settings:
+            marks["precision"] = settings["precision"]
         for kind, steps in [(k, n) for k, n in SCHEDULES if k in schedulers]:
+            if backend.endswith("-loop") and kind != "ddim":
+                continue  # the one-graph loop is DDIM's; DDPM runs as the per-step backend would
             repeats = repeats_ddim if kind == "ddim" else repeats_ddpm
-            for mode, grad in MODES:
-                # clean mode also with the held object's points and with each waypoint's own C_ob
-                shapes = [(c, p) for c in COST_KINDS for p in C_OB_KINDS] if mode == "clean" else [("ee", "once")]
-                for cost, point in shapes:
-                    g = GuidanceParams(mode=mode, grad=grad or "exact", rho=0.01, q_star=1e3, scheduler=kind,
-                                       steps=steps, cost=cost, c_ob=point)
-                    for batch in (1, 2):
-                        if batch == 2 and mode != "clean":
-                            continue  # batch 2 = one guided + one unguided member, side by side
-                        obs, guidance = (obs1, g) if batch == 1 else (obs2, [g, None])
-                        p50, p90 = _time(lambda: model.sample(obs, guidance=guidance, c_ob=c_ob, seed=0, denoiser=denoiser,
-                                                              carried=held[:batch], obstacle_cloud=cloud[:batch]), repeats)
-                        row = {"backend": backend, "scheduler": kind, "steps": steps, "mode": mode, "batch": batch,
-                               "ms_p50": round(p50, 2), "ms_p90": round(p90, 2)}
-                        if grad:
-                            row["grad"] = grad
-                            if grad == "exact" and backend != "torch":
-                                row["note"] = "exact gradient runs the torch network"
-                        if cost != "ee":
-                            row["cost"] = cost
-                        if point != "once":
-                            row["c_ob"] = point
-                        if spin is not None:
-                            row["spinning"] = spin
-                        results.append(row)
-            # mode project (beyond the paper): sampled unguided, then corrected; the obstacle cloud
-            # lies on the plan, so the correction runs, with 64 held points and 13 arm spheres
-            # (their inverse kinematics is the closed loop's and is not timed here)
-            arm = lambda i, plan: np.tile(np.array([[0.0, 0.0, 0.1 * k] for k in range(13)], np.float32),  # noqa: E731
-                                          (len(plan), 1, 1))
-            g = GuidanceParams(mode="project", scheduler=kind, steps=steps)
-            for batch in (1, 2):
+            cases = _guided_cases(kind, steps) if every else [
+                c for c in _guided_cases(kind, steps) if c[0].mode in ("none", "noisy") or
+                (c[0].grad == "cheap" and c[0].cost == "ee" and c[0].c_ob == "once")]
+            for g, batch in cases:
                 obs, guidance = (obs1, g) if batch == 1 else (obs2, [g, None])
-                plan = model.sample(obs1, seed=0, denoiser=denoiser).actions[0, :, :3]
-                on_plan = (plan[rng.integers(0, len(plan), CLOUD_POINTS)] + rng.normal(0, 0.01, (CLOUD_POINTS, 3)))
-                blocking = np.repeat(on_plan[None].astype(np.float32), 2, axis=0)
-                iterations = []
+                p50, p90 = _time(lambda: model.sample(obs, guidance=guidance, c_ob=c_ob, seed=0, denoiser=denoiser,
+                                                      carried=held[:batch], obstacle_cloud=cloud[:batch]), repeats)
+                row = {"backend": backend, "scheduler": kind, "steps": steps, "mode": g.mode, "batch": batch,
+                       "ms_p50": round(p50, 2), "ms_p90": round(p90, 2)}
+                if g.mode == "clean":
+                    row["grad"] = g.grad
+                    if g.grad == "exact" and backend != "torch":
+                        row["note"] = "exact gradient runs the torch network"
+                if g.cost != "ee":
+                    row["cost"] = g.cost
+                if g.c_ob != "once":
+                    row["c_ob"] = g.c_ob
+                results.append({**row, **marks})
+            results += _project_rows(model, denoiser, kind, steps, obs1, obs2, c_ob, held, rng, repeats, backend, marks)
+    with torch.no_grad():  # the encoder runs once per inference, in torch, before any backend
+        encoder = {f"batch{b}_ms_p50": round(_time(lambda: model.encode_obs(o), repeats_ddim)[0], 2)
+                   for b, o in ((1, obs1), (2, obs2))}
+    doc = {"threads": threads, "model": info, "encoder": encoder, "results": results}
+    if skipped:
+        doc["skipped"] = skipped
+    return doc
 
-                def run() -> None:
-                    out = model.sample(obs, guidance=guidance, c_ob=c_ob, seed=0, denoiser=denoiser,
-                                       carried=held[:batch], obstacle_cloud=blocking[:batch], arm=arm)
-                    iterations.append(out.projection[0].iterations)
 
-                p50, p90 = _time(run, repeats)
-                row = {"backend": backend, "scheduler": kind, "steps": steps, "mode": "project", "batch": batch,
-                       "ms_p50": round(p50, 2), "ms_p90": round(p90, 2), "iterations_median": int(np.median(iterations)),
-                       "note": "arm spheres given; their IK runs in the closed loop"}
-                if spin is not None:
-                    row["spinning"] = spin
-                results.append(row)
-    return {"threads": threads, "model": info, "results": results}
+def _guided_cases(kind: str, steps: int) -> list[tuple[GuidanceParams, int]]:
+    """Each mode's guidance and batch (batch 2 = one guided + one unguided member, side by side)."""
+    cases = []
+    for mode, grad in MODES:
+        # clean mode also with the held object's points and with each waypoint's own C_ob
+        shapes = [(c, p) for c in COST_KINDS for p in C_OB_KINDS] if mode == "clean" else [("ee", "once")]
+        for cost, point in shapes:
+            g = GuidanceParams(mode=mode, grad=grad or "exact", rho=0.01, q_star=1e3, scheduler=kind,
+                               steps=steps, cost=cost, c_ob=point)
+            cases += [(g, batch) for batch in (1, 2) if batch == 1 or mode == "clean"]
+    return cases
+
+
+def _project_rows(model: DiffusionPolicyModel, denoiser: Any, kind: str, steps: int, obs1: dict, obs2: dict,
+                  c_ob: np.ndarray, held: np.ndarray, rng: np.random.Generator, repeats: int, backend: str,
+                  marks: dict[str, Any]) -> list[dict[str, Any]]:
+    """Mode project (beyond the paper): sampled unguided, then corrected; the obstacle cloud lies
+    on the plan, so the correction runs, with 64 held points and 13 arm spheres (their inverse
+    kinematics is the closed loop's and is not timed here). Batch 2 with the history too: the
+    studio's default side-by-side inference."""
+    arm = lambda i, plan: np.tile(np.array([[0.0, 0.0, 0.1 * k] for k in range(13)], np.float32),  # noqa: E731
+                                  (len(plan), 1, 1))
+    g = GuidanceParams(mode="project", scheduler=kind, steps=steps)
+    rows = []
+    for batch, history in ((1, False), (2, False), (2, True)):
+        obs, guidance = (obs1, g) if batch == 1 else (obs2, [g, None])
+        plan = model.sample(obs1, seed=0, denoiser=denoiser).actions[0, :, :3]
+        on_plan = (plan[rng.integers(0, len(plan), CLOUD_POINTS)] + rng.normal(0, 0.01, (CLOUD_POINTS, 3)))
+        blocking = np.repeat(on_plan[None].astype(np.float32), 2, axis=0)
+        iterations = []
+
+        def run() -> None:
+            out = model.sample(obs, guidance=guidance, c_ob=c_ob, seed=0, denoiser=denoiser, carried=held[:batch],
+                               obstacle_cloud=blocking[:batch], arm=arm, return_history=history)
+            iterations.append(out.projection[0].iterations)
+
+        p50, p90 = _time(run, repeats)
+        row = {"backend": backend, "scheduler": kind, "steps": steps, "mode": "project", "batch": batch,
+               "ms_p50": round(p50, 2), "ms_p90": round(p90, 2), "iterations_median": int(np.median(iterations)),
+               "note": "arm spheres given; their IK runs in the closed loop"}
+        if history:
+            row["history"] = True
+        rows.append({**row, **marks})
+    return rows
 
 
 def bench_guidance(
