@@ -30,10 +30,11 @@ def run(*args: str) -> subprocess.CompletedProcess:
 
 
 def test_eval_success_reports_every_seeded_episode(checkpoint):
-    out = run("success", "--task", "reach_target", "--checkpoint", checkpoint, "--episodes", "2", "--seed", "7", "--json")
+    out = run("success", "--task", "reach_target", "--checkpoint", checkpoint, "--episodes", "2", "--seed", "7",
+              "--backend", "onnx-loop", "--json")  # the one-call denoising loop, in a real closed loop
     assert out.returncode == 0, out.stderr[-2000:]
     doc = json.loads(out.stdout)
-    assert doc["task"] == "reach_target" and doc["episodes"] == 2
+    assert doc["task"] == "reach_target" and doc["episodes"] == 2 and doc["backend"] == "onnx-loop"
     assert [e["seed"] for e in doc["per_episode"]] == [7, 8]
     assert 0.0 <= doc["success_rate"] <= 1.0
     assert doc["success_rate"] == np.mean([e["success"] for e in doc["per_episode"]])

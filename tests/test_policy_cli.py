@@ -50,3 +50,10 @@ def test_bench_errors_are_json_with_exit_2(tmp_path: Path) -> None:
     assert out.returncode == 2 and "off, on, or both" in json.loads(out.stdout)["error"]
     out = lan("bench", "guidance", "--json", "--checkpoint", str(tmp_path / "missing"))
     assert out.returncode == 2 and "does not exist" in json.loads(out.stdout)["error"]
+
+
+def test_the_cli_offers_every_backend_the_policy_has() -> None:
+    from policy import BACKENDS
+    from studio.cli import BACKEND_CHOICES
+
+    assert BACKEND_CHOICES == ("auto", *BACKENDS)

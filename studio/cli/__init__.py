@@ -46,6 +46,19 @@ def add_json_flag(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON document on stdout")
 
 
+# The closed loop's denoisers (policy.BACKENDS, spelled out so parsing a command imports no torch;
+# a test keeps the two equal).
+BACKEND_CHOICES = ("auto", "torch", "onnx", "onnx-loop", "openvino-loop")
+
+
+def add_backend_flag(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--backend", choices=BACKEND_CHOICES, default="auto",
+                        help="the closed loop's denoiser: auto (ONNX Runtime when it imports, else torch), torch, "
+                             "onnx (one runtime call a denoising step), onnx-loop or openvino-loop (every unguided "
+                             "step in one call; openvino-loop is the fastest measured, docs/results.md section 7, "
+                             "and compiles for about 10 s at start); exact gradients run torch whatever this says")
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse that honours the JSON error contract for bad arguments too."""
 

@@ -74,7 +74,7 @@ def register(commands: Any, bench: Any) -> None:
     p.add_argument("--preset", default="default", help="U-Net preset (default: default)")
     p.add_argument("--threads", type=int, default=2, help="CPU threads for torch and ONNX Runtime")
     p.add_argument("--repeats", type=int, default=20, help="timed repeats per DDIM row (DDPM rows: a quarter)")
-    p.add_argument("--backends", default="", help="comma-separated subset of torch,onnx (default: all)")
+    p.add_argument("--backends", default="", help="comma-separated subset of torch,onnx,onnx-loop,openvino-loop (default: all)")
     p.add_argument("--schedulers", default="ddpm,ddim", help="rows for DDPM-100 and/or DDIM-16 (default: both)")
     p.add_argument("--onnx-spinning", default="on",
                    help="ONNX Runtime's thread spinning for the onnx rows: on (the backend's default), off, or off,on")

@@ -10,7 +10,7 @@ import sys
 import time
 from typing import Any, Iterator
 
-from studio.cli import CliError, add_json_flag, emit
+from studio.cli import CliError, add_backend_flag, add_json_flag, emit
 
 MODES = ("none", "noisy", "clean", "project")  # project: beyond the paper (policy/projection.py)
 
@@ -326,8 +326,7 @@ def _common(p: argparse.ArgumentParser, seed: int = 0) -> None:
                    help="local: a process pool on this machine; ray: one Ray task per scene, on a local Ray "
                         "instance of --workers CPUs or the cluster at --ray-address (pip install -e '.[scale]'; docs/scale.md)")
     p.add_argument("--ray-address", default=None, help="an existing Ray cluster (ray start --head prints it), with --engine ray")
-    p.add_argument("--backend", choices=["auto", "onnx", "torch"], default="auto",
-                   help="the closed loop's denoiser (auto: ONNX Runtime when it imports; exact gradients run torch)")
+    add_backend_flag(p)
     add_json_flag(p)
 
 

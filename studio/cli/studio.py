@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from studio.cli import CliError, add_json_flag, emit
+from studio.cli import CliError, add_backend_flag, add_json_flag, emit
 
 
 def _studio(args: argparse.Namespace) -> int:
@@ -37,7 +37,8 @@ def _studio(args: argparse.Namespace) -> int:
     weak = weak_token_reason(token, args.host, LOCALHOSTS)
     if weak:
         raise CliError(weak)
-    studio = Studio(args.task, host=args.host, port=args.port, api_port=args.api_port, token=token, data=args.data)
+    studio = Studio(args.task, host=args.host, port=args.port, api_port=args.api_port, token=token, data=args.data,
+                    backend=args.backend)
     print(studio.banner(), flush=True)
     studio.serve_forever()
     return 0
@@ -138,7 +139,8 @@ def _bench(args: argparse.Namespace) -> int:
         raise CliError(f"the benchmark needs Debian's Chromium at {CHROMIUM} (apt-get install chromium)")
     if args.seconds <= 0:
         raise CliError(f"--seconds must be positive, got {args.seconds}")
-    studio = Studio(args.task, port=free_port(), api_port=free_port(), teleop=False, scene_hz=args.scene_hz, quiet=True)
+    studio = Studio(args.task, port=free_port(), api_port=free_port(), teleop=False, scene_hz=args.scene_hz, quiet=True,
+                    backend=args.backend)
     try:
         studio.start_background()
         result = measure_page_updates(studio.viewer_url, studio, args.seconds, viewport=(args.width, args.height))
@@ -169,6 +171,7 @@ def register(commands: Any, bench: Any) -> None:
     p.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1; others print a warning)")
     p.add_argument("--data", default=None, help="folder for demos, recordings and training runs (default "
                                                 "$LAN_O3DP_DATA, else ~/.local/share/lan-o3dp; never the current folder)")
+    add_backend_flag(p)
     p.set_defaults(handler=_studio)
 
     b = bench.add_parser("studio", help="scene updates per second received by a headless Chromium page")
@@ -177,5 +180,6 @@ def register(commands: Any, bench: Any) -> None:
     b.add_argument("--scene-hz", type=float, default=30.0, help="the studio's scene update rate")
     b.add_argument("--width", type=int, default=1280, help="browser viewport width (px)")
     b.add_argument("--height", type=int, default=800, help="browser viewport height (px)")
+    add_backend_flag(b)
     add_json_flag(b)
     b.set_defaults(handler=_bench)

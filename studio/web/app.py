@@ -113,6 +113,7 @@ class Studio:
         scene_hz: float = 30.0,
         data: str | Path | None = None,
         quiet: bool = False,
+        backend: str = "auto",
     ) -> None:
         import viser
 
@@ -132,7 +133,7 @@ class Studio:
         self.data = data_dir(data)  # demos, recordings and training runs go here, never into the cwd
         self.demos_root = self.data / "demos"
         self.state = StudioState(task, env_factory=env_factory or default_env_factory(), policy_config=policy_config,
-                                 shipped=shipped)
+                                 shipped=shipped, backend=backend)
         self.runner = Runner(self.state)
         # viser prints a banner of its own address: ours has every URL, so viser's goes nowhere
         with open(os.devnull, "w") as quiet, contextlib.redirect_stdout(quiet), _bounded_viser_frames():

@@ -216,10 +216,12 @@ class StudioState:
         policy_config: config for the untrained fallback policy (tiny in tests).
         shipped: run the task's shipped checkpoint when there is one (False: always the
             untrained fallback, as the interface tests do).
+        backend: the closed loop's denoiser (:func:`studio.closed_loop.resolve_backend`).
     """
 
     def __init__(self, task: str, *, env_factory: Callable[[str], Any], policy_config: PolicyConfig | None = None,
-                 seed: int | None = None, obstacles: tuple[Any, ...] | None = None, shipped: bool = True) -> None:
+                 seed: int | None = None, obstacles: tuple[Any, ...] | None = None, shipped: bool = True,
+                 backend: str = "auto") -> None:
         self.lock = threading.RLock()
         # Guidance edits take this lock, never the stepping one: they replace each side's
         # GuidanceParams, which the loop reads once at the start of an inference.
@@ -229,6 +231,7 @@ class StudioState:
         self.env_factory = env_factory
         self.policy_config = policy_config
         self.shipped = shipped
+        self.backend = backend
         scene_seed, scene_obstacles = default_scene(task) if shipped else (0, ["box"])
         self.seed = scene_seed if seed is None else seed
         self.obstacles: list[Any] = list(scene_obstacles if obstacles is None else obstacles)
@@ -252,7 +255,8 @@ class StudioState:
         default = (model.config.guidance if model.config.guidance.mode != "none" else GuidanceParams()).replace(
             mode=GUIDED_MODE)
         self.source = source
-        self.loop = ClosedLoop(model, envs, guidance=[default, default.replace(mode="none")], seed=self.seed)
+        self.loop = ClosedLoop(model, envs, guidance=[default, default.replace(mode="none")], seed=self.seed,
+                               backend=self.backend)
         self.loop.cancel = self.cancel.is_set
         self.loop.reset(self.seed, obstacles=self.obstacles)
         self.traces = [SideTrace() for _ in SIDE_LABELS]
@@ -364,7 +368,7 @@ class StudioState:
         model = load_model(path)
         with self.lock:
             guidance = [s.guidance for s in self.loop.sides]
-            self.loop = ClosedLoop(model, self.loop.envs, guidance=guidance, seed=self.seed)
+            self.loop = ClosedLoop(model, self.loop.envs, guidance=guidance, seed=self.seed, backend=self.backend)
             self.loop.cancel = self.cancel.is_set
             self.source = PolicySource(f"checkpoint {Path(path)}", Path(path), False)
         self.reset()
