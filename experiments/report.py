@@ -658,16 +658,16 @@ def project_table() -> str:
         for t, o, other, won, lost, n in pairs:
             out.append(f"| {t} | {o} | {other} | {won} | {lost} | {n} |")
     rows = []
-    for t, o in PROJECT_SETTINGS:
+    for t, o in PROJECT_SETTINGS + (("tape_to_drawer", "kettle_slide_clear"),):
         doc, base = load(f"{t}_project_avoid_{o}"), load(NO_OBSTACLE_SUCCESS[t])
         if doc and base and "project" in [r["mode"] for r in doc["results"]]:
             r = next(r for r in doc["results"] if r["mode"] == "project")
-            rows.append(f"| {t} | {pct(base['success_rate'])} ({base['episodes']} episodes) | {pct(r['success'])} | "
-                        f"{100 * (r['success'] - base['success_rate']):+.0f} |")
+            rows.append(f"| {t} | {doc['obstacle']}, {doc['placement']['rule']} | {pct(base['success_rate'])} "
+                        f"({base['episodes']} episodes) | {pct(r['success'])} | {100 * (r['success'] - base['success_rate']):+.0f} |")
     if rows:
         out.append("\nSuccess with the obstacle (project) against the same policy's success without one "
                    "(`<task>_success`, seeds 0-19):\n")
-        out.append("| task | no obstacle | project, blocked scenes | points |\n|---|---|---|---|")
+        out.append("| task | obstacle, scenes | no obstacle | project, with the obstacle | points |\n|---|---|---|---|---|")
         out += rows
     return "\n".join(out)
 
