@@ -345,6 +345,17 @@ def project_slide_clear() -> list[tuple[str, str]]:
              f"--placement slide_clear --seed 0 --episodes {PROJECT_EPISODES} --modes none,clean,project --json")]
 
 
+# brush's grasped brush grazed the kettle at the 4 cm margin; 5 cm cleared the ablation's first 10
+# scenes (10/10 against 8/10) and the 6 listed scenes after the 30 (6/6 against 5/6, fresh seeds:
+# docs/results/brush_project_margin_fresh.json), while on pour's 10 fresh scenes it cost success
+# (7/10 against 9/10): brush's 30 scenes once more with 5 cm, project only (each side runs as it
+# would alone, so the other modes' rows stand).
+def project_margin5() -> list[tuple[str, str]]:
+    return [("brush_project_avoid_kettle_margin5",
+             "eval avoidance --task brush --checkpoint studio/checkpoints/brush --obstacle kettle "
+             f"--seed {BLOCKED_EVAL_SEED} --episodes {PROJECT_EPISODES} --modes project --margin 0.05 --json")]
+
+
 # Issue 19's own check, as it is worded: the kettle on tape_to_drawer and pour over seeds 40-49,
 # unguided against project. The blocked-path rule places pour's kettle in 2 of seeds 40-99 only,
 # so both run on the slide rule the issue was written against.
@@ -398,6 +409,7 @@ GROUPS = {
     "unseen_meshes": unseen_meshes,
     "project_slide_clear": project_slide_clear,
     "project_shown": project_shown,
+    "project_margin5": project_margin5,
 }
 
 
