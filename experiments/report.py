@@ -701,14 +701,15 @@ def project_ablation_table() -> str:
     """Variants of the project mode as sides of one batch (experiments/project_ablation.py)."""
     out: list[str] = []
     found = False
-    for t, o in PROJECT_SETTINGS:
-        doc = load(f"{t}_project_ablation")
+    for t, o, suffix, which in [(t, o, s, w) for t, o in PROJECT_SETTINGS
+                                for s, w in (("ablation", "the first"), ("margin_fresh", "fresh: the"))]:
+        doc = load(f"{t}_project_{suffix}")
         if not doc:
             continue
         found = True
         eps = doc["per_episode"]
         n = len(eps)
-        out.append(f"\n{t} with the {o}, the first {n} accepted scenes from seed {doc['seeds'][0]} "
+        out.append(f"\n{t} with the {o}, {which} {n} accepted scenes from seed {doc['seeds'][0]} "
                    f"(`{doc.get('command', '')}`):\n")
         out.append("| variant | overrides | success | collision-free | success and collision-free | contact steps by part | "
                    "largest step, median (cm) |\n|---|---|---|---|---|---|---|")
