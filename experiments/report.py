@@ -602,7 +602,7 @@ def last_step_pairs() -> str:
 
 # The project mode (issue 19, beyond the paper): (task, obstacle) of the 30-scene documents.
 PROJECT_SETTINGS = (("pour", "bottle"), ("brush", "kettle"), ("tape_to_drawer", "kettle"))
-PROJECT_MORE = (("tape_to_drawer", "kettle_slide_clear"), ("pour", "phone"), ("pour", "box"), ("pour", "kettle"),
+PROJECT_MORE = (("brush", "kettle_margin5"), ("tape_to_drawer", "kettle_slide_clear"), ("pour", "phone"), ("pour", "box"), ("pour", "kettle"),
                 ("tape_to_drawer", "bottle"), ("pour", "mesh_cone"), ("pour", "mesh_l_bracket"), ("pour", "mesh_capsule"))
 NO_OBSTACLE_SUCCESS = {"pour": "pour_success", "brush": "brush_success", "tape_to_drawer": "tape_to_drawer_success"}
 
@@ -638,7 +638,10 @@ def project_table() -> str:
                 for k, v in r["collision_parts"].items():
                     parts[k] = parts.get(k, 0) + v
             part_text = ", ".join(f"{k} {v}" for k, v in parts.items() if v) or "none"
-            label = f"{m} (rho {doc['results'][i]['guidance']['rho']:g})" if m in ("noisy", "clean") else m
+            g = doc["results"][i]["guidance"]
+            label = f"{m} (rho {g['rho']:g})" if m in ("noisy", "clean") else m
+            if m == "project" and g.get("margin", 0.04) != 0.04:
+                label = f"project (margin {100 * g['margin']:g} cm)"
             both = sum(r["success"] and r["collision_free"] for r in recs)
             out.append(f"| {t} | {o} | {n} {rule} | {label} | {rate_ci(sum(r['success'] for r in recs), n)} | "
                        f"{rate_ci(sum(r['collision_free'] for r in recs), n)} | **{rate_ci(both, n)}** | {part_text} | "

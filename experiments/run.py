@@ -369,9 +369,10 @@ def blocked_project() -> list[tuple[str, str]]:
     cmds = []
     for t, o, placement in PROJECT_SETTINGS:
         seed = BLOCKED_EVAL_SEED if placement == "blocked" else 0
+        # --margin 0.04: the margin these rows ran at; brush's checkpoint has since taken 5 cm
         cmds.append((f"{t}_project_avoid_{o}", f"eval avoidance --task {t} --checkpoint studio/checkpoints/{t} --obstacle {o} "
                                                f"--placement {placement} --seed {seed} --episodes {PROJECT_EPISODES} "
-                                               "--modes none,clean,project --json"))
+                                               "--modes none,clean,project --margin 0.04 --json"))
     return cmds
 
 
