@@ -36,11 +36,11 @@ def rig(tmp_path_factory):
 
 
 def drive(controller, clock, linear=(0, 0, 0), angular=(0, 0, 0), ticks=10, source="a"):
-    """Stream a twist at 20 Hz (as the panel and the device page do) for ``ticks`` control ticks."""
+    """Stream a twist at 40 Hz (the device page sends at 50) for ``ticks`` control ticks."""
     for _ in range(ticks):
-        for _ in range(2):
+        for _ in range(4):
             controller.twist(linear, angular, source=source)
-            clock.t += 0.05
+            clock.t += 0.025
         controller.tick()
 
 
@@ -75,7 +75,7 @@ def test_watchdog_stops_the_target_when_twists_stop(rig):
     controller, clock = rig
     lim = controller.limits
     w, v = lim.watchdog_s, lim.max_linear
-    assert lim.coast_s() * v <= 0.02, "the target coasts at most 2 cm at the speed limit"
+    assert lim.coast_s() * v <= 0.015, "the target coasts at most 1.5 cm at the speed limit"
     controller.reset(0)
     controller.tick()
     controller.twist((1, 0, 0), (0, 0, 0), source="a")

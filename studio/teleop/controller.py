@@ -6,7 +6,7 @@ server-side SpaceMouse (:mod:`studio.teleop.devices`), and pose goals from the v
 The control loop (:meth:`TeleopController.start`, ``env.control_hz`` = 10 Hz) integrates
 them with speed limits (0.25 m/s, 0.6 rad/s, diffusion_policy's values), a deadzone, a
 leash that keeps the target near the measured grasp point, and a watchdog that stops the
-arm when twists stop for 80 ms. Each tick sends one action to ``sim.Env.step``: the
+arm when twists stop for 70 ms. Each tick sends one action to ``sim.Env.step``: the
 commanded target (position 3, rotation 6-D 6, gripper 1), the representation the scripted
 expert records, so teleop and scripted demos train the same policy.
 
@@ -16,7 +16,7 @@ atomically through :class:`demos.store.DemoStore` with source ``teleop``.
 
 Timeline of one tick (``dt = 1 / control_hz``)::
 
-    inputs ── read twist (stale > 80 ms -> zero) ── target += v * dt ── record (obs_t, a_t)
+    inputs ── read twist (stale > 70 ms -> zero) ── target += v * dt ── record (obs_t, a_t)
           ── env.step(a_t) -> obs_{t+1}, success ── snapshot state ── listeners (viser)
 
 Threads: the 10 Hz loop, viser callbacks and the FastAPI WebSocket call in concurrently.
@@ -68,12 +68,15 @@ class TeleopLimits:
     max_angular: float = 0.6  # rad/s
     # Input shaping.
     deadzone: float = 0.05  # components below this are zero; the rest rescale to [0, 1]
-    watchdog_s: float = 0.08  # no twist for this long -> the arm stops
+    # No twist for this long -> the arm stops. The stop shows at the next 10 Hz control tick, so
+    # it comes at most watchdog_s + one control period + the message's transit (15-30 ms behind
+    # a physics step under a flood) after the last message left: 70 ms keeps that within 200 ms.
+    watchdog_s: float = 0.07
     # Over the watchdog's last ramp_s the twist's speed falls linearly to zero, so a stream that
-    # stops coasts (watchdog_s - ramp_s / 2) at the speed limit: 1.6 cm at 0.25 m/s, leaving room
-    # under the 3 cm safety figure for the time a message waits behind a physics step. A device
-    # that sends at 20 Hz or faster (the panel's hold; the device page sends at 50 Hz) stays
-    # above the ramp's start.
+    # stops coasts (watchdog_s - ramp_s / 2) at the speed limit: 1.4 cm at 0.25 m/s, leaving room
+    # under the 3 cm safety figure for the transit. The device page (50 Hz) and the SpaceMouse
+    # (50 Hz) stay above the ramp's start; the panel's 20 Hz hold dips into it for 10 ms of each
+    # 50 ms (3% slower).
     ramp_s: float = 0.03
     leash: float = 0.10  # metres the commanded target may lead the measured grasp point
     # One driver at a time: another source may take over after the driver idles this long.
@@ -242,7 +245,7 @@ class TeleopController:
         )
 
     def twist(self, linear: Any, angular: Any, *, source: str) -> None:
-        """Command a normalised twist (components in [-1, 1]) for the next 80 ms (the watchdog)."""
+        """Command a normalised twist (components in [-1, 1]) for the next 70 ms (the watchdog)."""
         v = _shape(np.concatenate([np.asarray(linear, float), np.asarray(angular, float)]), self.limits.deadzone)
         for part in (v[:3], v[3:]):  # the limits bound the speed, not each axis: a diagonal is no faster
             norm = float(np.linalg.norm(part))

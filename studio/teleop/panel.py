@@ -4,7 +4,7 @@ episode counter and the live success check) and an end-effector gizmo.
 viser has no authentication and applies any client's GUI update to a shared control, so the
 studio creates these per token-holding client (``client.gui``, ``client.scene``); pass
 ``allowed`` as well and every callback checks the client again. Jog buttons use
-``on_hold`` at 20 Hz, which keeps the controller's 80 ms watchdog fed while held and lets
+``on_hold`` at 20 Hz, which keeps the controller's 70 ms watchdog fed while held and lets
 it stop the arm when the button is released (or the browser tab dies). The gizmo uses
 transform controls' ``on_update`` (phases start / update / end): a drag sets a pose goal
 that the controller approaches at its speed limits; between drags the gizmo follows the

@@ -5,7 +5,7 @@ The device page (``web_assets/device.html``) streams twists and buttons in the s
 message for anything malformed (and changes nothing), and pushes a state message at
 ``state_hz`` (20 Hz by default, at least the 10 Hz the schema promises). A handshake
 without a valid token is refused with HTTP 403 before the socket opens. When a socket
-closes its driver's twist is zeroed at once (the watchdog would stop the arm 80 ms later
+closes its driver's twist is zeroed at once (the watchdog would stop the arm 70 ms later
 anyway).
 """
 
