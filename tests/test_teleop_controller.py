@@ -115,6 +115,27 @@ def test_a_twist_slows_over_the_watchdogs_ramp(rig):
     assert controller.state_message()["moving"]
 
 
+def test_a_single_message_just_before_a_tick_coasts_no_further_than_the_watchdog(rig):
+    """A stream's first twist drives from its arrival, not from the last tick: one message that
+    lands 1 ms before a tick, after an idle spell, moves the target its coast and no more."""
+    controller, clock = rig
+    lim = controller.limits
+    controller.reset(0)
+    controller.tick()
+    x0 = controller.state_message()["ee_target"][0]
+    clock.t += 0.099
+    controller.twist((1, 0, 0), (0, 0, 0), source="a")
+    clock.t += 0.001
+    controller.tick()
+    x1 = controller.state_message()["ee_target"][0]
+    assert x1 - x0 == pytest.approx(lim.max_linear * 0.001, abs=1e-6)
+    for _ in range(3):
+        clock.t += 0.1
+        controller.tick()
+    moved = controller.state_message()["ee_target"][0] - x0
+    assert moved == pytest.approx(lim.max_linear * lim.coast_s(), abs=1e-6)
+
+
 def test_limits_refuse_a_ramp_longer_than_the_watchdog():
     with pytest.raises(ValueError, match="ramp_s"):
         TeleopLimits(watchdog_s=0.1, ramp_s=0.2)
@@ -248,6 +269,7 @@ def test_spacemouse_pump_drives_the_controller_and_toggles_on_press(rig, monkeyp
         pump.stop()
     assert pump.error is None
     x0 = controller.state_message()["ee_target"][0]
+    clock.t += 0.05  # the tick comes after the twists (a stream drives from its first message on)
     controller.tick()
     assert controller.state_message()["gripper_closed"]  # one press -> one toggle
     assert controller.state_message()["ee_target"][0] > x0  # its twist reached the controller

@@ -1,7 +1,7 @@
 /*
  * The teleoperation device page: keyboard, Gamepad API and WebHID SpaceMouse -> one
  * normalised twist streamed over /ws/teleop at 50 Hz (the server wants >= 30 Hz and stops the
- * arm 100 ms after the stream stops). Messages follow studio/teleop/messages.py, documented
+ * arm 70 ms after the stream stops). Messages follow studio/teleop/messages.py, documented
  * in docs/teleop.md. Buttons become gripper / record / reset messages on their press.
  *
  * World frame (docs/design.md): x forward across the table, y to the robot's left, z up.

@@ -74,9 +74,8 @@ class TeleopLimits:
     watchdog_s: float = 0.07
     # Over the watchdog's last ramp_s the twist's speed falls linearly to zero, so a stream that
     # stops coasts (watchdog_s - ramp_s / 2) at the speed limit: 1.4 cm at 0.25 m/s, leaving room
-    # under the 3 cm safety figure for the transit. The device page (50 Hz) and the SpaceMouse
-    # (50 Hz) stay above the ramp's start; the panel's 20 Hz hold dips into it for 10 ms of each
-    # 50 ms (3% slower).
+    # under the 3 cm safety figure for the transit. The device page and the SpaceMouse (50 Hz)
+    # and the panel's hold (30 Hz) stay above the ramp's start.
     ramp_s: float = 0.03
     leash: float = 0.10  # metres the commanded target may lead the measured grasp point
     # One driver at a time: another source may take over after the driver idles this long.
@@ -92,19 +91,21 @@ class TeleopLimits:
         if not 0 <= self.ramp_s <= self.watchdog_s:
             raise ValueError(f"ramp_s must lie in [0, watchdog_s={self.watchdog_s}], got {self.ramp_s=}")
 
-    def coast_s(self) -> float:
-        """Seconds of full-speed motion a twist drives after it arrives, if none follows."""
-        return self.watchdog_s - self.ramp_s / 2
+    def coast_s(self, watchdog_s: float | None = None) -> float:
+        """Seconds of full-speed motion a twist drives after it arrives, if none follows
+        (``watchdog_s``: a twist's own watchdog, default this one)."""
+        return (watchdog_s or self.watchdog_s) - self.ramp_s / 2
 
-    def driven(self, since: float) -> float:
+    def driven(self, since: float, watchdog_s: float | None = None) -> float:
         """Full-speed seconds a twist drives in the first ``since`` seconds after its arrival
         (negative ``since`` counts as full speed: the tick began before the message came)."""
-        hold = self.watchdog_s - self.ramp_s
+        w = watchdog_s or self.watchdog_s
+        hold = w - self.ramp_s
         if since <= hold:
             return since
-        if since >= self.watchdog_s:
-            return self.coast_s()
-        left = (self.watchdog_s - since) / self.ramp_s  # the speed fraction at ``since``
+        if since >= w:
+            return self.coast_s(w)
+        left = (w - since) / self.ramp_s  # the speed fraction at ``since``
         return hold + self.ramp_s / 2 * (1.0 - left * left)
 
 
@@ -221,6 +222,8 @@ class TeleopController:
         with self._inputs:
             self._twist = np.zeros(6)
             self._twist_time = -math.inf
+            self._stream_start = -math.inf  # arrival of the first twist of the running stream
+            self._twist_watchdog = self.limits.watchdog_s  # the latest twist's own watchdog
             self._input_time = self._clock()  # any input (and a reset) keeps the loop awake a while
             self._goal: tuple[np.ndarray, Rotation] | None = None
             self._gripper_closed = bool(self.env.robot.gripper_closed)
@@ -244,8 +247,9 @@ class TeleopController:
             f"{self._owner} is driving the arm; it can be taken over after {self.limits.lease_s:g} s without motion"
         )
 
-    def twist(self, linear: Any, angular: Any, *, source: str) -> None:
-        """Command a normalised twist (components in [-1, 1]) for the next 70 ms (the watchdog)."""
+    def twist(self, linear: Any, angular: Any, *, source: str, watchdog_s: float | None = None) -> None:
+        """Command a normalised twist (components in [-1, 1]) for the next 70 ms (the watchdog;
+        ``watchdog_s`` longer for a source whose cadence is known to jitter, the panel's hold)."""
         v = _shape(np.concatenate([np.asarray(linear, float), np.asarray(angular, float)]), self.limits.deadzone)
         for part in (v[:3], v[3:]):  # the limits bound the speed, not each axis: a diagonal is no faster
             norm = float(np.linalg.norm(part))
@@ -259,7 +263,10 @@ class TeleopController:
                 return
             if not self._claim(source, now):
                 raise self._refused()
+            if not np.any(self._twist) or now - self._twist_time >= self._twist_watchdog:
+                self._stream_start = now  # a new stream: it drives from now, not from the last tick
             self._twist, self._twist_time, self._goal = v, now, None
+            self._twist_watchdog = max(self.limits.ramp_s, watchdog_s or self.limits.watchdog_s)
 
     def set_goal(self, position: Any, quat_xyzw: Any, *, source: str) -> None:
         """Move the target toward this pose at the speed limits (the gizmo)."""
@@ -356,9 +363,14 @@ class TeleopController:
         self._last_tick = now
         with self._inputs:
             arrived = self._twist_time
-            active = lim.driven(now - arrived) - lim.driven(start - arrived) if math.isfinite(arrived) else 0.0
+            # the latest twist stands for its stream since the last tick (latest wins), but not
+            # for the time before its stream began: a first message just before a tick moves
+            # the target from its arrival on
+            begin = max(start, self._stream_start)
+            w = self._twist_watchdog
+            active = lim.driven(now - arrived, w) - lim.driven(begin - arrived, w) if math.isfinite(arrived) else 0.0
             active = float(np.clip(active, 0.0, dt))
-            if start - arrived >= lim.watchdog_s:
+            if start - arrived >= w:
                 self._twist = np.zeros(6)  # the stream stopped
             twist, goal, owner = self._twist.copy(), self._goal, self._owner
             closed = self._gripper_closed

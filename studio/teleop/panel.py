@@ -4,7 +4,7 @@ episode counter and the live success check) and an end-effector gizmo.
 viser has no authentication and applies any client's GUI update to a shared control, so the
 studio creates these per token-holding client (``client.gui``, ``client.scene``); pass
 ``allowed`` as well and every callback checks the client again. Jog buttons use
-``on_hold`` at 20 Hz, which keeps the controller's 70 ms watchdog fed while held and lets
+``on_hold`` at 30 Hz, which keeps the controller's 70 ms watchdog fed while held and lets
 it stop the arm when the button is released (or the browser tab dies). The gizmo uses
 transform controls' ``on_update`` (phases start / update / end): a drag sets a pose goal
 that the controller approaches at its speed limits; between drags the gizmo follows the
@@ -39,7 +39,11 @@ JOGS: tuple[tuple[str, tuple[float, float, float], tuple[float, float, float]], 
     ("yaw +", (0, 0, 0), (0, 0, 1)),
     ("yaw -", (0, 0, 0), (0, 0, -1)),
 )
-JOG_HZ = 20.0
+JOG_HZ = 30.0
+# viser's hold callbacks reach the server with gaps well past their 33 ms period (a browser's
+# timers, the GIL): the jog holds each twist this long, not the WebSocket stream's 70 ms, so a
+# held button drives steadily; a release stops the arm within this plus one control tick.
+JOG_WATCHDOG_S = 0.15
 
 
 def _notify(event: Any, exc: Exception) -> None:
@@ -99,7 +103,7 @@ def add_teleop_panel(gui: Any, controller: "TeleopController", *, allowed: Allow
 
             def jog(lin=linear, ang=angular) -> None:
                 k = float(speed.value)
-                controller.twist(np.multiply(lin, k), np.multiply(ang, k), source=source)
+                controller.twist(np.multiply(lin, k), np.multiply(ang, k), source=source, watchdog_s=JOG_WATCHDOG_S)
 
             button.on_hold(guarded(jog), callback_hz=JOG_HZ)
         gui.add_button("Gripper open / close").on_click(guarded(lambda: controller.gripper("toggle", source=source)))
