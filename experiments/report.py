@@ -604,6 +604,7 @@ def last_step_pairs() -> str:
 PROJECT_SETTINGS = (("pour", "bottle"), ("brush", "kettle"), ("tape_to_drawer", "kettle"))
 PROJECT_MORE = (("brush", "kettle_margin5"), ("tape_to_drawer", "kettle_slide_clear"), ("pour", "phone"), ("pour", "box"), ("pour", "kettle"),
                 ("tape_to_drawer", "bottle"), ("pour", "mesh_cone"), ("pour", "mesh_l_bracket"), ("pour", "mesh_capsule"))
+DEFAULT_MARGIN = 0.04  # GuidanceParams().margin, without importing torch into the report
 NO_OBSTACLE_SUCCESS = {"pour": "pour_success", "brush": "brush_success", "tape_to_drawer": "tape_to_drawer_success"}
 
 
@@ -640,7 +641,7 @@ def project_table() -> str:
             part_text = ", ".join(f"{k} {v}" for k, v in parts.items() if v) or "none"
             g = doc["results"][i]["guidance"]
             label = f"{m} (rho {g['rho']:g})" if m in ("noisy", "clean") else m
-            if m == "project" and g.get("margin", 0.04) != 0.04:
+            if m == "project" and g.get("margin", DEFAULT_MARGIN) != DEFAULT_MARGIN:
                 label = f"project (margin {100 * g['margin']:g} cm)"
             both = sum(r["success"] and r["collision_free"] for r in recs)
             out.append(f"| {t} | {o} | {n} {rule} | {label} | {rate_ci(sum(r['success'] for r in recs), n)} | "
@@ -652,12 +653,12 @@ def project_table() -> str:
             for other in (m for m in modes if m != "project"):
                 oi = modes.index(other)
                 base = [ep[oi]["success"] and ep[oi]["collision_free"] for ep in eps]
-                pairs.append((t, o, other, sum(g and not b for g, b in zip(good, base)),
+                pairs.append((t, f"{o}, {rule}", other, sum(g and not b for g, b in zip(good, base)),
                               sum(b and not g for g, b in zip(good, base)), n))
     if pairs:
         out.append("\nPaired (the modes meet the same scenes): scenes where project was successful and collision-free "
                    "and the other mode was not, and the reverse.\n")
-        out.append("| task | obstacle | against | project only | other only | scenes |\n|---|---|---|---|---|---|")
+        out.append("| task | obstacle, scenes | against | project only | other only | scenes |\n|---|---|---|---|---|---|")
         for t, o, other, won, lost, n in pairs:
             out.append(f"| {t} | {o} | {other} | {won} | {lost} | {n} |")
     rows = []

@@ -124,7 +124,8 @@ def _loop_onnx(model: DiffusionPolicyModel, steps: int) -> bytes:
     trajectory entering each step) and ``a0 (K, B, Ta, Da)`` (the clean estimate at each step),
     normalised. Built by chaining K copies of one exported step (:class:`_DdimStep`, its weights
     shared) after one exported :class:`_CondFilm`, with the schedule and each step's FiLM part
-    as constants: exporting the unrolled loop through the tracer takes minutes, this a second.
+    as constants: exporting the unrolled loop through the tracer took 16.7 s here, this 2.1 s
+    (a loaded 2-core machine).
     """
     import onnx
     from onnx import helper, numpy_helper

@@ -54,3 +54,9 @@ def test_results_page_is_the_template_filled_from_the_documents(tmp_path):
                    cwd=tmp_path, capture_output=True)
     assert out.read_text() == (ROOT / "docs" / "results.md").read_text(), (
         "docs/results.md is stale: run `python experiments/report.py --write docs/results.md`")
+
+
+def test_the_report_knows_the_schemas_default_margin() -> None:
+    from policy import GuidanceParams
+
+    assert _load("report").DEFAULT_MARGIN == GuidanceParams().margin

@@ -604,3 +604,11 @@ def test_the_api_docs_load_without_a_network(http) -> None:
     assert "cdn." not in page.text and "https://" not in page.text, "the docs page fetches from the network"
     assert http.get("/docs-assets/swagger-ui-bundle.js").status_code == 200
     assert http.get("/docs-assets/swagger-ui.css").status_code == 200
+
+
+def test_the_api_only_ever_narrows_the_guidance_schemas_bounds() -> None:
+    from studio.web.api import _narrowed
+
+    assert _narrowed({"ge": 0.0}, {"le": 10.0}) == {"ge": 0.0, "le": 10.0}
+    assert _narrowed({"ge": 1, "le": 1000}, {"le": 100}) == {"ge": 1, "le": 100}
+    assert _narrowed({"gt": 0.0, "le": 0.3}, {"le": 1.0}) == {"gt": 0.0, "le": 0.3}  # a looser API bound is ignored

@@ -58,8 +58,19 @@ def _integer(**bounds: Any) -> Any:
 
 # What the API takes narrower than the guidance schema: a rho past 10 m or a Q* past 1 m is no
 # guidance anyone can watch, and a 1000-step inference would hold the studio for minutes. The
-# panel offers these ranges; every other bound is the schema's own (policy.guidance_field_specs).
+# panel offers these ranges; every other bound is the schema's own (policy.config.guidance_field_specs).
+# Only ever narrower: _narrowed keeps the tighter of the two bounds.
 API_NARROWING: dict[str, dict[str, float]] = {"rho": {"le": 10.0}, "q_star": {"le": 1.0}, "steps": {"le": 100}}
+
+
+def _narrowed(schema: dict[str, float], api: dict[str, float]) -> dict[str, float]:
+    """The schema's bounds with the API's, the tighter of each kind (an API bound looser than
+    the schema's would document values GuidanceParams refuses)."""
+    out = dict(schema)
+    for key, value in api.items():
+        tighter = min if key in ("le", "lt") else max
+        out[key] = tighter(out[key], value) if key in out else value
+    return out
 
 
 def _guidance_field_type(name: str, meta: Any) -> Any:
@@ -71,7 +82,7 @@ def _guidance_field_type(name: str, meta: Any) -> Any:
         return Literal[meta["choices"]]  # type: ignore[valid-type]
     if kind == "flag":
         return bool
-    bounds = {**meta["bounds"], **API_NARROWING.get(name, {})}
+    bounds = _narrowed(meta["bounds"], API_NARROWING.get(name, {}))
     inner = _integer(**bounds) if kind == "integer" else Annotated[float, Field(**bounds)]
     return Optional[inner] if meta["optional"] else inner
 

@@ -15,6 +15,7 @@ network. The checkpoint is picked up at the next reset once it appears.
 
 from __future__ import annotations
 
+import functools
 import math
 import threading
 import time
@@ -98,17 +99,25 @@ def default_scene(task: str) -> tuple[int, list[Any]]:
 SPEEDS = {"real time": 1.0, "slow motion (1/4)": 0.25, "as fast as possible": 0.0}
 
 
+@functools.lru_cache(maxsize=1)
+def _malloc_trim() -> Any:
+    """glibc's ``malloc_trim``, or None off glibc (looked up once: ``find_library`` runs ldconfig)."""
+    import ctypes
+    import ctypes.util
+
+    try:
+        return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim
+    except (OSError, AttributeError):
+        return None
+
+
 def release_freed_memory_later(delay_s: float = 2.0) -> None:
     """Hand the memory a reset freed back to the OS once the views have been sent the new scene
     (``delay_s`` later). glibc keeps freed blocks in its per-thread arenas: under ten viewers the
     studio's resident size grew in 14-31 MB steps at resets and stayed there. A no-op where
     ``malloc_trim`` does not exist (not glibc)."""
-    import ctypes
-    import ctypes.util
-
-    try:
-        trim = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim
-    except (OSError, AttributeError):
+    trim = _malloc_trim()
+    if trim is None:
         return
     timer = threading.Timer(delay_s, trim, args=(0,))
     timer.daemon = True
