@@ -613,6 +613,15 @@ def _median(values: list[float]) -> float:
     return 0.5 * (v[(len(v) - 1) // 2] + v[len(v) // 2]) if v else float("nan")
 
 
+def _contact_parts(recs: list[dict]) -> str:
+    """Contact steps by part summed over episode records, e.g. ``gripper 2, grasped 337``."""
+    parts: dict[str, int] = {}
+    for r in recs:
+        for k, v in r["collision_parts"].items():
+            parts[k] = parts.get(k, 0) + v
+    return ", ".join(f"{k} {v}" for k, v in parts.items() if v) or "none"
+
+
 def project_table() -> str:
     """Per setting and mode (sides of one batch, 30 scenes): success, collision-free and both with
     Wilson 95% intervals, contacts by part, the median of each episode's largest executed step;
@@ -634,11 +643,7 @@ def project_table() -> str:
         o = o if o.startswith("mesh_") else doc["obstacle"]
         for i, m in enumerate(modes):
             recs = [ep[i] for ep in eps]
-            parts: dict[str, int] = {}
-            for r in recs:
-                for k, v in r["collision_parts"].items():
-                    parts[k] = parts.get(k, 0) + v
-            part_text = ", ".join(f"{k} {v}" for k, v in parts.items() if v) or "none"
+            part_text = _contact_parts(recs)
             g = doc["results"][i]["guidance"]
             label = f"{m} (rho {g['rho']:g})" if m in ("noisy", "clean") else m
             if m == "project" and g.get("margin", DEFAULT_MARGIN) != DEFAULT_MARGIN:
@@ -690,14 +695,10 @@ def project_shown_table() -> str:
         eps, n = doc["per_episode"], len(doc["per_episode"])
         for i, m in enumerate(r["mode"] for r in eps[0]):
             recs = [ep[i] for ep in eps]
-            parts: dict[str, int] = {}
-            for r in recs:
-                for k, v in r["collision_parts"].items():
-                    parts[k] = parts.get(k, 0) + v
             both = sum(r["success"] and r["collision_free"] for r in recs)
             out.append(f"| {t} | {m} | {rate_ci(sum(r['success'] for r in recs), n)} | "
                        f"{rate_ci(sum(r['collision_free'] for r in recs), n)} | **{rate_ci(both, n)}** | "
-                       f"{', '.join(f'{k} {v}' for k, v in parts.items() if v) or 'none'} |")
+                       f"{_contact_parts(recs)} |")
     return "\n".join(out) if found else "Not run (`python experiments/run.py project_shown`)."
 
 
@@ -719,15 +720,11 @@ def project_ablation_table() -> str:
                    "largest step, median (cm) |\n|---|---|---|---|---|---|---|")
         for i, row in enumerate(doc["results"]):
             recs = [ep[i] for ep in eps]
-            parts: dict[str, int] = {}
-            for r in recs:
-                for k, v in r["collision_parts"].items():
-                    parts[k] = parts.get(k, 0) + v
             over = ", ".join(f"{k}={v}" for k, v in row.get("overrides", {}).items() if k != "mode") or "defaults"
             both = sum(r["success"] and r["collision_free"] for r in recs)
             out.append(f"| {row['mode']} | {over} | {sum(r['success'] for r in recs)}/{n} | "
                        f"{sum(r['collision_free'] for r in recs)}/{n} | **{both}/{n}** | "
-                       f"{', '.join(f'{k} {v}' for k, v in parts.items() if v) or 'none'} | "
+                       f"{_contact_parts(recs)} | "
                        f"{100 * _median([r['max_step'] for r in recs]):.1f} |")
     return "\n".join(out) if found else "Not run (`python experiments/project_ablation.py ...`, commands in each document)."
 
