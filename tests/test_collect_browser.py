@@ -81,16 +81,20 @@ def test_collect_takes_the_token_once_and_keys_in_the_3d_view_drive_the_arm(stud
             # 0.25 m/s while messages arrive; software WebGL starves the stream to a few Hz here)
             start = np.array(teleop.state_message()["ee_position"])
             page.locator("#view").click(position={"x": 120, "y": 600})  # the table, clear of viser's panel
-            page.keyboard.down("KeyW")
-            time.sleep(2.0)
-            page.keyboard.up("KeyW")
             moved = {}
 
             def arm_moved() -> bool:
                 moved["d"] = np.array(teleop.state_message()["ee_position"]) - start
                 return moved["d"][0] > 0.02  # under load the device frame streams in bursts
 
-            assert _poll(arm_moved, 30), f"W in the 3-D view moved the arm by {moved.get('d')}"
+            # held until the arm has moved: a starved stream (a message every second or so under
+            # load) drives each message's 70 ms watchdog only, never the gaps between them
+            page.keyboard.down("KeyW")
+            try:
+                held = _poll(arm_moved, 30)
+            finally:
+                page.keyboard.up("KeyW")
+            assert held, f"W in the 3-D view moved the arm by {moved.get('d')}"
             assert abs(moved["d"][1]) < 0.03 and abs(moved["d"][2]) < 0.03
         finally:
             browser.close()
