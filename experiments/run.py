@@ -283,6 +283,23 @@ def blocked_human(task: str) -> list[tuple[str, str]]:
     return cmds
 
 
+def ship_bottle_upright() -> list[tuple[str, str]]:
+    """bottle_upright, which shipped no policy: human-style demonstrations, the shipped runs'
+    80 epochs on one thread, success without an obstacle, and a calibration on the slide scenes
+    (the blocked-path rule has no transfer to block on this task) for the studio's guided side."""
+    run, store = "runs/train/bottle_upright_human", "runs/demos/bottle_upright_human.zarr"
+    c = f"{run}/checkpoint"
+    return [
+        ("collect_bottle_upright_human_ship", f"demos collect --task bottle_upright --episodes 40 --seed 1000 --out {store} "
+                                              "--style human --no-progress --json"),
+        ("train_bottle_upright_human", " ".join(f"train --task bottle_upright --demos {store} --out {run} "
+                                                f"--epochs {EPOCHS['bottle_upright']} --prediction sample {TRAIN_1}".split())),
+        ("bottle_upright_human_success", f"eval success --task bottle_upright --checkpoint {c} --episodes {EVAL_EPISODES} --json"),
+        ("bottle_upright_human_calibrate", f"eval calibrate --placement slide --task bottle_upright --checkpoint {c} "
+                                           f"--obstacles kettle,box --episodes 4 --rhos {RHO_GRID} --write --json"),
+    ]
+
+
 def expert_styles() -> list[tuple[str, str]]:
     """The human-style expert's success on the demonstration seeds 1000-1059, per paper task."""
     return [(f"expert_human_{t}", f"sim expert --task {t} --style human --seeds 1000:1060 --json") for t in TASKS_4]
@@ -404,6 +421,7 @@ GROUPS = {
     "blocked_brush": lambda: blocked_human("brush"),
     "blocked_acceptance": blocked_acceptance,
     "expert_styles": expert_styles,
+    "ship_bottle_upright": ship_bottle_upright,
     "blocked_lists": blocked_lists,
     "blocked_project": blocked_project,
     "blocked_project_more": blocked_project_more,
