@@ -123,6 +123,8 @@ class SpawnedObject:
     def pose(self, client_id: int) -> tuple[np.ndarray, np.ndarray]:
         """(position (3,), quaternion xyzw (4,)) of the local frame's origin in the world."""
         pos, quat = p.getBasePositionAndOrientation(self.body_id, physicsClientId=client_id)
+        if not self.com.any():  # the origin is the centre of mass (pour's spheres): no rotation to apply
+            return np.asarray(pos, dtype=float), np.asarray(quat)
         rot = Rotation.from_quat(quat)
         return np.asarray(pos) - rot.apply(self.com), np.asarray(quat)
 

@@ -226,6 +226,12 @@ class Env:
             raise KeyError(f"no object named {name!r}; the scene has {', '.join(self.objects) or 'nothing'}")
         return self.objects[name]
 
+    def set_role(self, name: str, role: str) -> None:
+        """Give an object in the scene another role (the parser names an obstacle)."""
+        if role not in ROLES:
+            raise ValueError(f"unknown role {role!r}; roles: {', '.join(ROLES)}")
+        self._get(name).role = role
+
     def names_by_role(self, role: str) -> list[str]:
         return [n for n, o in self.objects.items() if o.role == role]
 
@@ -404,6 +410,11 @@ class Env:
             raise ValueError(f"action must have {ACTION_DIM} values (position 3, rotation 6-D 6, gripper 1), got shape {np.shape(action)}")
         if not np.all(np.isfinite(a)):
             raise ValueError(f"action holds NaN or infinity: {a.tolist()}")
+        first, second = a[3:6], a[6:9]
+        if np.linalg.norm(first) < 1e-6 or np.linalg.norm(np.cross(first, second)) < 1e-6 * max(np.linalg.norm(second), 1e-6):
+            raise ValueError("action's rotation (values 3-8, the 6-D rotation: the first two columns of the rotation "
+                             f"matrix) needs two non-zero, non-parallel columns, got {a[3:9].tolist()}; "
+                             "sim.rotations.quat_to_rot6d makes one from a quaternion")
         target = np.clip(a[:3], WORKSPACE_LOW, WORKSPACE_HIGH)
         clipped = bool(np.any(target != a[:3]))
         quat = rot6d_to_quat(a[3:9])
