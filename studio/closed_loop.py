@@ -70,6 +70,11 @@ def resolve_backend(backend: str) -> str:
     return backend
 
 
+def _remote(env: Any) -> bool:
+    """True for a simulation in its own process (:class:`sim.remote.EnvProcess`)."""
+    return getattr(type(env), "step_async", None) is not None
+
+
 def env_options(config: Any) -> dict[str, Any]:
     """``sim.Env`` keyword arguments that give a model (its ``PolicyConfig``) the observation it
     was trained on: the object cloud's size, the DP3 scene cloud, or the image size."""
@@ -309,8 +314,11 @@ class ClosedLoop:
     def reset(self, seed: int, *, obstacles: Iterable[Any] = (), perturb: Any = None, noise_seed: int | None = None) -> None:
         """Reset every side to the same scene ``seed`` (with the same obstacles)."""
         obstacles = list(obstacles)
+        remote = [s for s in self.sides if _remote(s.env)]
+        for side in remote:  # sides in their own processes reset while this one resets its own
+            side.env.call_async("reset", seed, obstacles=obstacles, perturb=perturb)
         for side in self.sides:
-            side.obs = side.env.reset(seed, obstacles=obstacles, perturb=perturb)
+            side.obs = side.env.wait() if side in remote else side.env.reset(seed, obstacles=obstacles, perturb=perturb)
             side.history.clear()
             side.history.append(self._policy_step(side.obs))
             side.figures = SideFigures()
@@ -503,12 +511,24 @@ class ClosedLoop:
         if self.needs_inference:
             self.infer()
         infos: list[Any] = []
-        for side in self.sides:
-            if side.figures.done:
+        actions = [None if s.figures.done else s.queue.popleft() for s in self.sides]  # (Da,) each
+        # Sides in their own processes (sim.remote.EnvProcess) step while this process steps its own.
+        remote = [a is not None and _remote(s.env) for s, a in zip(self.sides, actions)]
+        for side, action, far in zip(self.sides, actions, remote):
+            if far:
+                side.env.step_async(action)
+        try:
+            stepped = [None if a is None or far else s.env.step(a) for s, a, far in zip(self.sides, actions, remote)]
+        except BaseException:  # leave no side's step unanswered
+            for side, far in zip(self.sides, remote):
+                if far:
+                    side.env.step_wait()
+            raise
+        for side, action, far, result in zip(self.sides, actions, remote, stepped):
+            if action is None:
                 infos.append(None)
                 continue
-            action = side.queue.popleft()  # (Da,)
-            side.obs, info = side.env.step(action)
+            side.obs, info = side.env.step_wait() if far else result
             physics, observe = getattr(side.env, "last_step_seconds", (0.0, 0.0))
             self.seconds["physics"] += physics
             self.seconds["observe"] += observe

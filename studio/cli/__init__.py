@@ -59,6 +59,19 @@ def add_backend_flag(parser: argparse.ArgumentParser) -> None:
                              "and compiles for about 10 s at start); exact gradients run torch whatever this says")
 
 
+def add_side_processes_flag(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--side-processes", choices=("auto", "on", "off"), default="auto",
+                        help="the unguided side's simulation in its own process, so the two sides' physics and "
+                             "rendering run on two cores: auto (on where there are two or more CPUs), on, off")
+
+
+def side_processes(choice: str) -> bool:
+    """``--side-processes`` as a bool: ``auto`` is on where this machine has two or more CPUs."""
+    import os
+
+    return choice == "on" or (choice == "auto" and (os.cpu_count() or 1) >= 2)
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse that honours the JSON error contract for bad arguments too."""
 

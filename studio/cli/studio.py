@@ -1,7 +1,7 @@
 """`lan-o3dp studio` (start the studio) and `lan-o3dp bench studio` (scene updates in a browser).
 
     lan-o3dp studio [--task pour] [--port 8080] [--api-port 8000] [--host 127.0.0.1]
-    lan-o3dp bench studio --json [--seconds 20]
+    lan-o3dp bench studio --json [--seconds 20] [--side-processes auto|on|off] [--no-page]
 
 The benchmark starts a studio, opens it in headless Chromium (Playwright, Debian's
 ``/usr/bin/chromium``), starts the two side-by-side rollouts (with the denoising
@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from studio.cli import CliError, add_backend_flag, add_json_flag, emit
+from studio.cli import CliError, add_backend_flag, add_json_flag, add_side_processes_flag, emit, side_processes
 
 
 def _studio(args: argparse.Namespace) -> int:
@@ -38,7 +38,7 @@ def _studio(args: argparse.Namespace) -> int:
     if weak:
         raise CliError(weak)
     studio = Studio(args.task, host=args.host, port=args.port, api_port=args.api_port, token=token, data=args.data,
-                    backend=args.backend)
+                    backend=args.backend, side_processes=side_processes(args.side_processes))
     print(studio.banner(), flush=True)
     studio.serve_forever()
     return 0
@@ -85,45 +85,49 @@ COUNTER_JS = """
 """
 
 
-def measure_page_updates(url: str, studio: Any, seconds: float, *, warmup: float = 4.0,
+def measure_page_updates(url: str | None, studio: Any, seconds: float, *, warmup: float = 4.0,
                          viewport: tuple[int, int] = (1280, 800)) -> dict[str, Any]:
-    """Open ``url`` in headless Chromium and count scene messages per second received by the page."""
+    """Open ``url`` in headless Chromium and count scene messages per second received by the
+    page, beside the loop's own figures; ``url=None``: the loop's figures with no page open."""
+    import contextlib
     import time
 
-    from playwright.sync_api import sync_playwright
+    counters = "[window.__viserFrames, window.__viserMessages, window.__viserRobotFrames, window.__rafFrames]"
+    with contextlib.ExitStack() as stack:
+        page = None
+        if url is not None:
+            from playwright.sync_api import sync_playwright
 
-    with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
-        try:
+            p = stack.enter_context(sync_playwright())
+            browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
+            stack.callback(browser.close)
             page = browser.new_page(viewport={"width": viewport[0], "height": viewport[1]})
             page.add_init_script(COUNTER_JS)
             page.goto(url)
             page.wait_for_function("[...window.__viserNodes].some((n) => n.startsWith('/side0/robot/'))",
                                    timeout=120_000)
-            studio.runner.auto_reset = True  # a finished episode moves on to the next seed
-            studio.runner.start()
-            time.sleep(warmup)
-            counters = "[window.__viserFrames, window.__viserMessages, window.__viserRobotFrames, window.__rafFrames]"
-            f0, b0, r0, d0 = page.evaluate(counters)
-            i0, s0, t0 = studio.state.loop.n_inferences, studio.state.control_steps_total, time.perf_counter()
-            e0, w0 = studio.state.seed, dict(studio.state.loop.seconds)
-            time.sleep(seconds)
-            f1, b1, r1, d1 = page.evaluate(counters)
-            i1, s1, t1 = studio.state.loop.n_inferences, studio.state.control_steps_total, time.perf_counter()
-            e1, w1 = studio.state.seed, dict(studio.state.loop.seconds)
-        finally:
-            browser.close()
+        studio.runner.auto_reset = True  # a finished episode moves on to the next seed
+        studio.runner.start()
+        time.sleep(warmup)
+        f0, b0, r0, d0 = page.evaluate(counters) if page else (0, 0, 0, 0)
+        i0, s0, t0 = studio.state.loop.n_inferences, studio.state.control_steps_total, time.perf_counter()
+        e0, w0 = studio.state.seed, dict(studio.state.loop.seconds)
+        time.sleep(seconds)
+        f1, b1, r1, d1 = page.evaluate(counters) if page else (0, 0, 0, 0)
+        i1, s1, t1 = studio.state.loop.n_inferences, studio.state.control_steps_total, time.perf_counter()
+        e1, w1 = studio.state.seed, dict(studio.state.loop.seconds)
     wall = t1 - t0
     side_steps = max(w1["side_steps"] - w0["side_steps"], 1)
     inferences = max(i1 - i0, 1)
     steps = s1 - s0
     sim_seconds = steps * studio.state.loop.sides[0].env.dt
-    return {"page_updates_per_s": round((f1 - f0) / wall, 2), "page_frames_drawn_per_s": round((d1 - d0) / wall, 2),
+    rate = (lambda x: round(x / wall, 2)) if page else (lambda x: None)  # noqa: E731
+    return {"page": page is not None, "page_updates_per_s": rate(f1 - f0), "page_frames_drawn_per_s": rate(d1 - d0),
             "control_steps_per_s_per_side": round(steps / wall, 3), "real_time_factor": round(sim_seconds / wall, 3),
             "inference_ms": round(1000 * (w1["inference"] - w0["inference"]) / inferences, 1),
             "physics_ms_per_step": round(1000 * (w1["physics"] - w0["physics"]) / side_steps, 1),
             "render_ms_per_step": round(1000 * (w1["observe"] - w0["observe"]) / side_steps, 1),
-            "page_robot_pose_updates_per_s": round((r1 - r0) / wall, 2), "page_messages_per_s": round((b1 - b0) / wall, 1),
+            "page_robot_pose_updates_per_s": rate(r1 - r0), "page_messages_per_s": rate(b1 - b0),
             "inferences": i1 - i0, "inferences_per_s": round((i1 - i0) / wall, 3),
             "control_steps_per_s": round((s1 - s0) / wall, 3), "episodes_started": e1 - e0,
             "seconds": round(wall, 2)}
@@ -135,27 +139,30 @@ def _bench(args: argparse.Namespace) -> int:
 
     from studio.web.app import Studio, free_port
 
-    if not os.path.exists(CHROMIUM):
+    if args.page and not os.path.exists(CHROMIUM):
         raise CliError(f"the benchmark needs Debian's Chromium at {CHROMIUM} (apt-get install chromium)")
     if args.seconds <= 0:
         raise CliError(f"--seconds must be positive, got {args.seconds}")
     studio = Studio(args.task, port=free_port(), api_port=free_port(), teleop=False, scene_hz=args.scene_hz, quiet=True,
-                    backend=args.backend)
+                    backend=args.backend, side_processes=side_processes(args.side_processes))
     try:
         studio.start_background()
-        result = measure_page_updates(studio.viewer_url, studio, args.seconds, viewport=(args.width, args.height))
+        result = measure_page_updates(studio.viewer_url if args.page else None, studio, args.seconds,
+                                      viewport=(args.width, args.height))
         result.update({
-            "task": args.task, "viewport": [args.width, args.height], "target_updates_per_s": 20,
-            "meets_target": result["page_updates_per_s"] >= 20,
+            "task": args.task, "viewport": [args.width, args.height] if args.page else None, "target_updates_per_s": 20,
+            "meets_target": result["page_updates_per_s"] >= 20 if args.page else None,
             "policy": studio.state.source.label, "guidance": studio.state.guidance.to_dict(),
             "sides": 2, "denoising_animation": True, "machine": f"{platform.machine()}, {os.cpu_count()} CPUs",
             "runner_real_time_factor": round(studio.runner.real_time_factor, 3), "backend": studio.state.loop.backend,
+            "side_processes": studio.state.side_processes,
             "server_scene_hz_setting": args.scene_hz, "server_update_ms": round(studio.scene.update_ms, 2),
         })
     finally:
         studio.close()
-    text = (f"scene updates received by the page: {result['page_updates_per_s']} /s (target >= 20), frames drawn "
-            f"{result['page_frames_drawn_per_s']} /s; {result['control_steps_per_s_per_side']} control steps /s a side "
+    page = (f"scene updates received by the page: {result['page_updates_per_s']} /s (target >= 20), frames drawn "
+            f"{result['page_frames_drawn_per_s']} /s; " if args.page else "no page open; ")
+    text = (f"{page}{result['control_steps_per_s_per_side']} control steps /s a side "
             f"(real-time factor {result['real_time_factor']}), inference {result['inference_ms']} ms, physics "
             f"{result['physics_ms_per_step']} ms and render {result['render_ms_per_step']} ms a step")
     emit(args, result, text)
@@ -172,6 +179,7 @@ def register(commands: Any, bench: Any) -> None:
     p.add_argument("--data", default=None, help="folder for demos, recordings and training runs (default "
                                                 "$LAN_O3DP_DATA, else ~/.local/share/lan-o3dp; never the current folder)")
     add_backend_flag(p)
+    add_side_processes_flag(p)
     p.set_defaults(handler=_studio)
 
     b = bench.add_parser("studio", help="scene updates per second received by a headless Chromium page")
@@ -181,5 +189,8 @@ def register(commands: Any, bench: Any) -> None:
     b.add_argument("--width", type=int, default=1280, help="browser viewport width (px)")
     b.add_argument("--height", type=int, default=800, help="browser viewport height (px)")
     add_backend_flag(b)
+    add_side_processes_flag(b)
+    b.add_argument("--no-page", dest="page", action="store_false",
+                   help="measure the loop with no browser page open (what the studio does with its cores to itself)")
     add_json_flag(b)
     b.set_defaults(handler=_bench)

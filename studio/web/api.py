@@ -374,7 +374,8 @@ def create_api(studio: Any) -> FastAPI:
     def health() -> dict[str, Any]:
         """``ready``: the start-up warm-up (instruction parser, every skill's scene) is done."""
         return {"status": "ok", "ready": studio.ready.is_set(), "task": state.task, "policy": state.source.label,
-                "untrained": state.source.untrained, "backend": state.loop.backend, "viser_port": studio.viser_port,
+                "untrained": state.source.untrained, "backend": state.loop.backend,
+                "side_processes": state.side_processes, "viser_port": studio.viser_port,
                 "running": studio.runner.running, "error": studio.runner.error}
 
     @app.get("/api/tasks")

@@ -96,6 +96,9 @@ class Studio:
         teleop: include the teleop modules when present.
         scene_hz: scene update rate (viser sends in 60 Hz windows; keep 20..60).
         quiet: no HTTP access log (the benchmark's stdout holds one JSON document).
+        backend: the closed loop's denoiser (:func:`studio.closed_loop.resolve_backend`).
+        side_processes: the unguided side's simulation in its own process, so the two sides
+            step on two cores (``lan-o3dp studio`` turns it on where there are two).
     """
 
     def __init__(
@@ -114,6 +117,7 @@ class Studio:
         data: str | Path | None = None,
         quiet: bool = False,
         backend: str = "auto",
+        side_processes: bool = False,
     ) -> None:
         import viser
 
@@ -133,7 +137,7 @@ class Studio:
         self.data = data_dir(data)  # demos, recordings and training runs go here, never into the cwd
         self.demos_root = self.data / "demos"
         self.state = StudioState(task, env_factory=env_factory or default_env_factory(), policy_config=policy_config,
-                                 shipped=shipped, backend=backend)
+                                 shipped=shipped, backend=backend, side_processes=side_processes)
         self.runner = Runner(self.state)
         # viser prints a banner of its own address: ours has every URL, so viser's goes nowhere
         with open(os.devnull, "w") as quiet, contextlib.redirect_stdout(quiet), _bounded_viser_frames():
@@ -257,6 +261,7 @@ class Studio:
         """Stop the runner, the scene thread, teleop, the HTTP server and viser."""
         self.runner.close()
         self.scene.close()
+        self.state.close()
         if self.teleop is not None:
             try:
                 self.teleop.close()

@@ -226,12 +226,15 @@ class StudioState:
         shipped: run the task's shipped checkpoint when there is one (False: always the
             untrained fallback, as the interface tests do).
         backend: the closed loop's denoiser (:func:`studio.closed_loop.resolve_backend`).
+        side_processes: run every side but the first in its own process (:class:`sim.remote.EnvProcess`,
+            built like ``env_factory``'s env), so the sides' physics and rendering use two cores.
     """
 
     def __init__(self, task: str, *, env_factory: Callable[[str], Any], policy_config: PolicyConfig | None = None,
                  seed: int | None = None, obstacles: tuple[Any, ...] | None = None, shipped: bool = True,
-                 backend: str = "auto") -> None:
+                 backend: str = "auto", side_processes: bool = False) -> None:
         self.lock = threading.RLock()
+        self.side_processes = side_processes
         # Guidance edits take this lock, never the stepping one: they replace each side's
         # GuidanceParams, which the loop reads once at the start of an inference.
         self._guidance_lock = threading.Lock()
@@ -256,16 +259,32 @@ class StudioState:
         self._inference_seq = 0
         self._build(task)
 
+    def close(self) -> None:
+        """Close the sides' simulations (a side in its own process exits)."""
+        with self.lock:
+            for env in self.loop.envs:
+                env.close()
+
     # ----- construction -----
     def _build(self, task: str) -> None:
-        envs = [self.env_factory(task) for _ in SIDE_LABELS]
+        first = self.env_factory(task)
+        if self.side_processes:  # the other sides in their own processes, built alike
+            from sim.remote import EnvProcess
+
+            envs = [first] + [EnvProcess.like(first) for _ in SIDE_LABELS[1:]]
+        else:
+            envs = [first] + [self.env_factory(task) for _ in SIDE_LABELS[1:]]
         envs[0].reset(self.seed)
         model, source = task_model(task, envs[0].robot.state().vector, config=self.policy_config, shipped=self.shipped)
         default = (model.config.guidance if model.config.guidance.mode != "none" else GuidanceParams()).replace(
             mode=GUIDED_MODE)
         self.source = source
+        old = getattr(self, "loop", None)
         self.loop = ClosedLoop(model, envs, guidance=[default, default.replace(mode="none")], seed=self.seed,
                                backend=self.backend)
+        if old is not None:  # the last task's simulations (a side's process exits here)
+            for env in old.envs:
+                env.close()
         self.loop.cancel = self.cancel.is_set
         self.loop.reset(self.seed, obstacles=self.obstacles)
         self.traces = [SideTrace() for _ in SIDE_LABELS]
@@ -521,7 +540,7 @@ class StudioState:
         for env in self.loop.envs:
             for name in self.plan["obstacles"]:
                 if name in env.objects and env.objects[name].role != "target":
-                    env.objects[name].role = "obstacle"
+                    env.set_role(name, "obstacle")
 
     # ----- stepping -----
     def step_once(self) -> list[Any]:
