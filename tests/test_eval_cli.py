@@ -87,12 +87,29 @@ def test_eval_avoidance_gives_one_row_per_mode_on_the_same_scene(checkpoint):
         (("calibrate", "--task", "reach_target", "--obstacles", " ,", "--json"), "--obstacles needs at least one"),
     ],
 )
-def test_eval_bad_input_is_a_clear_error(checkpoint, args, message):
+def test_eval_bad_input_is_a_clear_error(checkpoint, args, message, capsys, monkeypatch):
+    """In this process (a subprocess spends its seconds importing); the exit code and the one
+    JSON document are the CLI's, as ``test_the_eval_command_line_reports_bad_input`` checks."""
+    from studio.cli import main
+
     if "--checkpoint" not in args:
         args = (*args, "--checkpoint", checkpoint)
-    out = run(*args)
+    monkeypatch.setattr(sys, "argv", ["lan-o3dp", "eval", *args])  # argparse's own errors read it
+    capsys.readouterr()
+    try:
+        code = main(["eval", *args])
+    except SystemExit as exc:
+        code = exc.code
+    out = capsys.readouterr().out
+    assert code == 2, out
+    assert message in json.loads(out)["error"]
+
+
+def test_the_eval_command_line_reports_bad_input(checkpoint):
+    out = run("avoidance", "--task", "reach_target", "--obstacle", "box", "--modes", "none,fancy", "--checkpoint",
+              checkpoint, "--json")
     assert out.returncode == 2, out.stderr[-2000:]
-    assert message in json.loads(out.stdout)["error"]
+    assert "--modes takes" in json.loads(out.stdout)["error"]
 
 
 def test_calibrate_writes_each_modes_best_rho_and_avoidance_then_uses_it(checkpoint, tmp_path):
