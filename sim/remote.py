@@ -59,6 +59,9 @@ def _mirror(env: Any) -> dict[str, Any]:
 
 def _child(fd: int) -> None:
     """The child process's entry: serve the env over the socket ``fd``."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C stops the parent, which closes this; EOF ends it too
     conn = Connection(fd)
     try:
         task, kwargs = conn.recv()

@@ -27,3 +27,77 @@ def test_bench_studio_page_updates() -> None:
     assert doc["inferences"] >= 1, "no inference ran during the measurement: the rollouts were not running"
     print(f"scene updates in the page: {doc['page_updates_per_s']}/s, robot pose updates "
           f"{doc['page_robot_pose_updates_per_s']}/s (target >= 20: {doc['meets_target']})")
+
+
+def test_bench_studio_side_processes() -> None:
+    """The unguided side's simulation in its own process against both in the studio's process,
+    with the page open and without, in one run (issue 22 item 3); written to
+    docs/results/bench_studio_side_processes.json when ``LAN_O3DP_BENCH_WRITE=1``."""
+    import os
+    import platform
+
+    rows = []
+    for page in (True, False):
+        for processes in ("off", "on"):
+            cmd = [sys.executable, "-m", "studio", "bench", "studio", "--json", "--seconds", "20",
+                   "--side-processes", processes] + ([] if page else ["--no-page"])
+            out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900)
+            assert out.returncode == 0, out.stderr[-2000:]
+            doc = json.loads(out.stdout)
+            assert doc["side_processes"] is (processes == "on") and doc["page"] is page
+            assert doc["inferences"] >= 1, "no inference ran during the measurement"
+            rows.append({k: doc[k] for k in ("page", "side_processes", "control_steps_per_s_per_side", "real_time_factor",
+                                             "page_updates_per_s", "inference_ms", "physics_ms_per_step",
+                                             "render_ms_per_step", "policy", "backend")})
+    for page in (True, False):
+        off, on = (r for r in rows if r["page"] is page)
+        print(f"page {'open' if page else 'closed'}: real-time factor {off['real_time_factor']} -> "
+              f"{on['real_time_factor']} with the side in its own process "
+              f"({on['real_time_factor'] / off['real_time_factor']:.2f}x)")
+    if os.environ.get("LAN_O3DP_BENCH_WRITE") == "1":
+        doc = {"command": "lan-o3dp bench studio --json --seconds 20 --side-processes off|on [--no-page]",
+               "machine": f"{platform.machine()}, {os.cpu_count()} CPUs", "rows": rows}
+        (ROOT / "docs" / "results" / "bench_studio_side_processes.json").write_text(json.dumps(doc, indent=1) + "\n")
+
+
+def test_bench_studio_idle_cpu() -> None:
+    """An idle studio (started, warm, no viewer connected, nothing running) uses under 5% of a
+    core (issue 22), counting its side process; written to docs/results/bench_studio_idle.json
+    when ``LAN_O3DP_BENCH_WRITE=1``. This process's own CPU time, so run it alone."""
+    import os
+    import platform
+    import resource
+    import time
+
+    from studio.web.app import Studio, free_port
+
+    def cpu_seconds(studio: Studio) -> float:
+        r = resource.getrusage(resource.RUSAGE_SELF)
+        total = r.ru_utime + r.ru_stime
+        for env in studio.state.loop.envs:
+            proc = getattr(env, "_proc", None)  # a side in its own process (sim.remote.EnvProcess)
+            if proc is not None:
+                with open(f"/proc/{proc.pid}/stat") as f:
+                    fields = f.read().rsplit(")", 1)[1].split()
+                total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        return total
+
+    rows = []
+    for processes in (False, True):
+        studio = Studio("pour", port=free_port(), api_port=free_port(), quiet=True, side_processes=processes)
+        try:
+            studio.start_background()
+            assert studio.ready.wait(120)
+            time.sleep(5)
+            c0, t0 = cpu_seconds(studio), time.perf_counter()
+            time.sleep(20)
+            c1, t1 = cpu_seconds(studio), time.perf_counter()
+        finally:
+            studio.close()
+        rows.append({"side_processes": processes, "seconds": round(t1 - t0, 1),
+                     "cpu_percent_of_a_core": round(100 * (c1 - c0) / (t1 - t0), 2)})
+        print(f"idle studio, side processes {processes}: {rows[-1]['cpu_percent_of_a_core']}% of a core (target < 5%)")
+    if os.environ.get("LAN_O3DP_BENCH_WRITE") == "1":
+        doc = {"what": "an idle studio (teleop included, no viewer, not running), 20 s after warm-up",
+               "machine": f"{platform.machine()}, {os.cpu_count()} CPUs", "target_percent": 5, "rows": rows}
+        (ROOT / "docs" / "results" / "bench_studio_idle.json").write_text(json.dumps(doc, indent=1) + "\n")
