@@ -31,14 +31,16 @@ def test_bench_studio_page_updates() -> None:
 
 def test_bench_studio_side_processes() -> None:
     """The unguided side's simulation in its own process against both in the studio's process,
-    with the page open and without, in one run (issue 22 item 3); written to
+    with the page open and without, in one run (issue 22 item 3), each pair in the order off,
+    on, on, off so that a drift in the machine's load falls on both alike; written to
     docs/results/bench_studio_side_processes.json when ``LAN_O3DP_BENCH_WRITE=1``."""
     import os
     import platform
+    import statistics
 
     rows = []
     for page in (True, False):
-        for processes in ("off", "on"):
+        for processes in ("off", "on", "on", "off"):
             cmd = [sys.executable, "-m", "studio", "bench", "studio", "--json", "--seconds", "20",
                    "--side-processes", processes] + ([] if page else ["--no-page"])
             out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900)
@@ -49,14 +51,18 @@ def test_bench_studio_side_processes() -> None:
             rows.append({k: doc[k] for k in ("page", "side_processes", "control_steps_per_s_per_side", "real_time_factor",
                                              "page_updates_per_s", "inference_ms", "physics_ms_per_step",
                                              "render_ms_per_step", "policy", "backend")})
+    summary = []
     for page in (True, False):
-        off, on = (r for r in rows if r["page"] is page)
-        print(f"page {'open' if page else 'closed'}: real-time factor {off['real_time_factor']} -> "
-              f"{on['real_time_factor']} with the side in its own process "
-              f"({on['real_time_factor'] / off['real_time_factor']:.2f}x)")
+        rtf = {sp: statistics.median(r["real_time_factor"] for r in rows if r["page"] is page and r["side_processes"] is sp)
+               for sp in (False, True)}
+        summary.append({"page": page, "real_time_factor_off": rtf[False], "real_time_factor_on": rtf[True],
+                        "ratio": round(rtf[True] / rtf[False], 3)})
+        print(f"page {'open' if page else 'closed'}: real-time factor {rtf[False]} -> {rtf[True]} with the side in "
+              f"its own process ({summary[-1]['ratio']:.2f}x, medians of two)")
     if os.environ.get("LAN_O3DP_BENCH_WRITE") == "1":
         doc = {"command": "lan-o3dp bench studio --json --seconds 20 --side-processes off|on [--no-page]",
-               "machine": f"{platform.machine()}, {os.cpu_count()} CPUs", "rows": rows}
+               "order": "per page setting: off, on, on, off", "machine": f"{platform.machine()}, {os.cpu_count()} CPUs",
+               "summary": summary, "rows": rows}
         (ROOT / "docs" / "results" / "bench_studio_side_processes.json").write_text(json.dumps(doc, indent=1) + "\n")
 
 
