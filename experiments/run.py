@@ -284,16 +284,18 @@ def blocked_human(task: str) -> list[tuple[str, str]]:
 
 
 def ship_bottle_upright() -> list[tuple[str, str]]:
-    """bottle_upright, which shipped no policy: human-style demonstrations, the shipped runs'
-    80 epochs on one thread, success without an obstacle, and a calibration on the slide scenes
-    (the blocked-path rule has no transfer to block on this task) for the studio's guided side."""
+    """bottle_upright, which shipped no policy: human-style demonstrations, 50 epochs on two
+    threads (about 2,000 optimiser steps, near the human-style pour and brush runs' 2,160-2,460;
+    the shipped runs' 80 epochs on one thread did not fit a session here), success without an
+    obstacle, and a calibration on the slide scenes (the blocked-path rule has no transfer to
+    block on this task) for the studio's guided side."""
     run, store = "runs/train/bottle_upright_human", "runs/demos/bottle_upright_human.zarr"
     c = f"{run}/checkpoint"
     return [
         ("collect_bottle_upright_human_ship", f"demos collect --task bottle_upright --episodes 40 --seed 1000 --out {store} "
                                               "--style human --no-progress --json"),
         ("train_bottle_upright_human", " ".join(f"train --task bottle_upright --demos {store} --out {run} "
-                                                f"--epochs {EPOCHS['bottle_upright']} --prediction sample {TRAIN_1}".split())),
+                                                f"--epochs 50 --prediction sample {TRAIN}".split())),
         ("bottle_upright_human_success", f"eval success --task bottle_upright --checkpoint {c} --episodes {EVAL_EPISODES} --json"),
         ("bottle_upright_human_calibrate", f"eval calibrate --placement slide --task bottle_upright --checkpoint {c} "
                                            f"--obstacles kettle,box --episodes 4 --rhos {RHO_GRID} --write --json"),
