@@ -27,6 +27,7 @@ import os
 import socket
 import subprocess
 import sys
+import threading
 import traceback
 import weakref
 from multiprocessing.connection import Connection
@@ -137,6 +138,7 @@ class EnvProcess:
         object.__setattr__(self, "_proc", proc)
         object.__setattr__(self, "_name", f"sim-{getattr(task, 'name', task)} (pid {proc.pid})")
         object.__setattr__(self, "_pending", None)  # the name of the call sent and not yet answered
+        object.__setattr__(self, "_lock", threading.RLock())
         object.__setattr__(self, "_mirror", {})
         object.__setattr__(self, "_static", {})
         conn.send((task, kwargs))
@@ -195,8 +197,9 @@ class EnvProcess:
                             "its own output on stderr says why")
 
     def _request(self, op: str, name: str, args: tuple = (), kw: dict | None = None) -> Any:
-        self._send(op, name, args, kw)
-        return self._wait(name)
+        with self._lock:  # a request and its answer, never interleaved with another thread's
+            self._send(op, name, args, kw)
+            return self._wait(name)
 
     def _wait(self, name: str) -> Any:
         try:
@@ -206,14 +209,17 @@ class EnvProcess:
 
     # ----- the Env interface -----
     def call_async(self, name: str, *args: Any, **kwargs: Any) -> None:
-        """Start ``env.<name>(*args, **kwargs)`` in the child; :meth:`wait` returns its value."""
-        self._send("call", name, args, kwargs)
+        """Start ``env.<name>(*args, **kwargs)`` in the child; :meth:`wait` returns its value.
+        Until then every other call raises RuntimeError (one call at a time)."""
+        with self._lock:
+            self._send("call", name, args, kwargs)
 
     def wait(self) -> Any:
         """The value of the call :meth:`call_async` started (its error raised here)."""
-        if self._pending is None:
-            raise RuntimeError("no call is running in the simulation process")
-        return self._wait(self._pending)
+        with self._lock:
+            if self._pending is None:
+                raise RuntimeError("no call is running in the simulation process")
+            return self._wait(self._pending)
 
     def step_async(self, action: np.ndarray) -> None:
         self.call_async("step", np.asarray(action))
