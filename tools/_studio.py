@@ -37,10 +37,12 @@ class StudioProcess:
         task: the task the studio opens on.
         log: file the studio's stdout and stderr go to.
         ready_timeout: seconds to wait for ``/api/health`` to say ``ready``.
+        extra_args: more ``lan-o3dp studio`` flags (``("--side-processes", "off")``).
     """
 
-    def __init__(self, task: str = "pour", *, log: Path | None = None, ready_timeout: float = 240.0) -> None:
-        self.task, self.ready_timeout = task, ready_timeout
+    def __init__(self, task: str = "pour", *, log: Path | None = None, ready_timeout: float = 240.0,
+                 extra_args: tuple[str, ...] = ()) -> None:
+        self.task, self.ready_timeout, self.extra_args = task, ready_timeout, tuple(extra_args)
         self.token = secrets.token_urlsafe(24)
         self.api_port, self.port = free_port(), free_port()
         self._data = tempfile.TemporaryDirectory(prefix="lan-o3dp-tool-")
@@ -58,7 +60,7 @@ class StudioProcess:
         self._log = open(self.log_path, "w")
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "studio", "studio", "--task", self.task, "--host", HOST,
-             "--port", str(self.port), "--api-port", str(self.api_port), "--data", self._data.name],
+             "--port", str(self.port), "--api-port", str(self.api_port), "--data", self._data.name, *self.extra_args],
             cwd=self._data.name, env=env, stdout=self._log, stderr=subprocess.STDOUT)
         try:
             self._wait_ready()

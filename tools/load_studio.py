@@ -52,6 +52,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--task", default="pour", help="the task the studio opens on (default pour)")
     ap.add_argument("--settle", type=float, default=10.0,
                     help="seconds of load before the memory baseline is taken (default 10)")
+    ap.add_argument("--side-processes", choices=("auto", "on", "off"), default="auto",
+                    help="the studio's --side-processes (default auto, as `lan-o3dp studio` starts)")
     ap.add_argument("--json", default=None, help="write the result document here")
     args = ap.parse_args(argv)
     for name in ("seconds", "settle"):
@@ -178,7 +180,7 @@ def controller(api: str, token: str, deadline: float, out: dict[str, Any]) -> No
     out.update(by_kind)
 
 
-def rss_mb(pid: int) -> float:
+def _own_rss_mb(pid: int) -> float:
     with open(f"/proc/{pid}/status") as f:
         for line in f:
             if line.startswith("VmRSS:"):
@@ -186,8 +188,26 @@ def rss_mb(pid: int) -> float:
     raise RuntimeError(f"no VmRSS for process {pid}")
 
 
+def rss_mb(pid: int) -> float:
+    """Resident MB of the studio process and its children (a side's simulation process)."""
+    children: list[int] = []
+    for task in os.listdir(f"/proc/{pid}/task"):
+        try:
+            with open(f"/proc/{pid}/task/{task}/children") as f:
+                children += [int(c) for c in f.read().split()]
+        except OSError:  # a thread that ended meanwhile
+            pass
+    total = _own_rss_mb(pid)
+    for child in children:
+        try:
+            total += _own_rss_mb(child)
+        except (OSError, RuntimeError):  # exited meanwhile
+            pass
+    return total
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
-    with StudioProcess(args.task) as studio:
+    with StudioProcess(args.task, extra_args=("--side-processes", args.side_processes)) as studio:
         pid = studio.proc.pid
         rss_start = rss_mb(pid)
         t0 = time.monotonic()
@@ -232,6 +252,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     return {
         "command": " ".join(["tools/load_studio.py", *sys.argv[1:]]),
         "machine": f"{platform.machine()}, {os.cpu_count()} CPUs", "task": args.task,
+        "side_processes": args.side_processes,
         "seconds": args.seconds, "viewers": args.viewers, "flooders": args.flooders,
         "health": {"probes": len(samples), "failed": len(failed), "p50_ms": _r(percentile(ms, 50)),
                    "p95_ms": _r(p95), "max_ms": _r(max(ms) if ms else None), "target_p95_ms": TARGET_P95_MS},
