@@ -52,9 +52,15 @@ HANDLES = {"robot": "read the robot from the observation (obs.robot) or env.get_
 _LIVE: "weakref.WeakSet[EnvProcess]" = weakref.WeakSet()
 
 
-def _mirror(env: Any) -> dict[str, Any]:
-    out = {k: getattr(env, k, None) for k in MIRRORED if k != "poses"}
-    out["poses"] = {name: env.object_pose(name) for name in env.objects} if env.robot is not None else {}
+def _mirror(env: Any, *, task: bool = True) -> dict[str, Any] | None:
+    """What the parent keeps of ``env`` (None when the env cannot say: a world half built).
+    ``task=False`` leaves the task out (a step changes only its measurements, which the parent
+    reads from the step's own StepInfo; brush's contact log grows every substep)."""
+    try:
+        out = {k: getattr(env, k, None) for k in MIRRORED if k not in ("poses", "task") or (k == "task" and task)}
+        out["poses"] = {name: env.object_pose(name) for name in env.objects} if env.robot is not None else {}
+    except Exception:
+        return None
     return out
 
 
@@ -78,9 +84,9 @@ def _serve(conn: Any, task: Any, kwargs: dict[str, Any]) -> None:
     try:
         env = Env(task, **kwargs)
     except BaseException as e:  # the constructor's own message (bad arguments) goes to the caller
-        conn.send(("error", e, traceback.format_exc()))
+        conn.send(("error", e, None, traceback.format_exc()))
         return
-    conn.send(("ok", {k: getattr(env, k) for k in STATIC}, _mirror(env)))
+    conn.send(("ok", {k: getattr(env, k) for k in STATIC}, _mirror(env), None))
     while True:
         try:
             op, name, args, kw = conn.recv()
@@ -88,7 +94,7 @@ def _serve(conn: Any, task: Any, kwargs: dict[str, Any]) -> None:
             break
         if op == "close":
             env.close()
-            conn.send(("ok", None, None))
+            conn.send(("ok", None, None, None))
             break
         try:
             if op == "call":
@@ -99,13 +105,14 @@ def _serve(conn: Any, task: Any, kwargs: dict[str, Any]) -> None:
                 value = setattr(env, name, args[0])
             else:
                 raise ValueError(f"unknown operation {op!r}")
+            mirror = None if (op == "get" or name in READ_ONLY) else _mirror(env, task=name != "step")
+            conn.send(("ok", value, mirror, None))
+        except BaseException as e:  # the scene as the failed call left it comes back too
             mirror = None if (op == "get" or name in READ_ONLY) else _mirror(env)
-            conn.send(("ok", value, mirror))
-        except BaseException as e:
             try:
-                conn.send(("error", e, traceback.format_exc()))
+                conn.send(("error", e, mirror, traceback.format_exc()))
             except Exception:  # an unpicklable exception: its text
-                conn.send(("error", RuntimeError(f"{type(e).__name__}: {e}"), traceback.format_exc()))
+                conn.send(("error", RuntimeError(f"{type(e).__name__}: {e}"), None, traceback.format_exc()))
     env.close()
 
 
@@ -131,7 +138,8 @@ class EnvProcess:
         except (AttributeError, OSError, ValueError):  # a captured stderr (pytest): the real one
             stdout = 2
         proc = subprocess.Popen([sys.executable, "-c", f"from sim.remote import _child; _child({theirs.fileno()})"],
-                                pass_fds=(theirs.fileno(),), env=environ, stdin=subprocess.DEVNULL, stdout=stdout)
+                                pass_fds=(theirs.fileno(),), env=environ, stdin=subprocess.DEVNULL, stdout=stdout,
+                                start_new_session=True)  # a terminal's Ctrl-C reaches the parent alone
         theirs.close()
         conn = Connection(ours.detach())
         object.__setattr__(self, "_conn", conn)
@@ -163,25 +171,35 @@ class EnvProcess:
     # ----- the pipe -----
     def _receive(self, what: str) -> Any:
         try:
-            status, value, mirror = self._conn.recv()
+            status, value, mirror, detail = self._conn.recv()
         except (EOFError, OSError):
             raise self._exited(what) from None
-        if status == "error":
-            detail = mirror  # the child's traceback
+        except BaseException:  # cut short (Ctrl-C) or unreadable: the stream's place is lost
+            self._break()
+            raise
+        if mirror is not None:
+            self._mirror.update(mirror)
+        if status == "error":  # detail: the child's traceback
             try:
                 raised = type(value)(f"{value} [in the simulation process; its traceback:\n{detail}]")
             except Exception:
                 raised = RuntimeError(f"{type(value).__name__}: {value} [in the simulation process]\n{detail}")
             raise raised from None
-        if mirror is not None:
-            self._mirror.update(mirror)
         return value
 
+    def _break(self) -> None:
+        """Give up on the child: its answers can no longer be matched to their calls."""
+        try:
+            self._conn.close()
+        except OSError:
+            pass
+        self._proc.kill()
+
     def _send(self, op: str, name: str, args: tuple = (), kw: dict | None = None) -> None:
+        if self._conn.closed:
+            raise RuntimeError(f"the simulation process {self._name} is closed")
         if self._pending is not None:
             raise RuntimeError(f"{self._pending} is still running in the simulation process: call its *_wait first")
-        if self._conn.closed:
-            raise RuntimeError("this simulation process is closed")
         try:
             self._conn.send((op, name, args, kw or {}))
         except OSError:  # BrokenPipeError and kin: the child is gone
@@ -203,9 +221,13 @@ class EnvProcess:
 
     def _wait(self, name: str) -> Any:
         try:
-            return self._receive(name)
-        finally:
+            value = self._receive(name)
+        except Exception:  # an answer came (an error) or the child is gone: nothing is pending
             object.__setattr__(self, "_pending", None)
+            raise
+        # (an interrupted receive leaves _pending set and the connection closed: later calls raise)
+        object.__setattr__(self, "_pending", None)
+        return value
 
     # ----- the Env interface -----
     def call_async(self, name: str, *args: Any, **kwargs: Any) -> None:
@@ -260,19 +282,25 @@ class EnvProcess:
             raise AttributeError(f"cannot set {name!r} on an EnvProcess")
         self._request("set", name, (value,))
 
-    def close(self) -> None:
-        """Stop the child (an unanswered call is dropped); safe to call twice."""
+    def close(self, *, timeout: float = 5.0) -> None:
+        """Stop the child (an unanswered call is dropped); safe to call twice. A thread still
+        waiting on the child for ``timeout`` seconds gets the child killed instead."""
         conn, proc = self._conn, self._proc
-        if not conn.closed:
+        if self._lock.acquire(timeout=timeout):
             try:
-                if self._pending is not None:
-                    conn.recv()
-                conn.send(("close", "", (), {}))
-                conn.recv()
-            except (EOFError, OSError):
-                pass
-            conn.close()
-        object.__setattr__(self, "_pending", None)
+                if not conn.closed:
+                    try:
+                        if self._pending is not None and conn.poll(timeout):
+                            conn.recv()
+                        conn.send(("close", "", (), {}))
+                        if conn.poll(timeout):
+                            conn.recv()
+                    except (EOFError, OSError):
+                        pass
+                    conn.close()
+                object.__setattr__(self, "_pending", None)
+            finally:
+                self._lock.release()
         try:
             proc.wait(timeout=2.0)
         except subprocess.TimeoutExpired:
@@ -295,4 +323,4 @@ class EnvProcess:
 @atexit.register
 def _close_all() -> None:
     for env in list(_LIVE):
-        env.close()
+        env.close(timeout=1.0)

@@ -314,11 +314,21 @@ class ClosedLoop:
     def reset(self, seed: int, *, obstacles: Iterable[Any] = (), perturb: Any = None, noise_seed: int | None = None) -> None:
         """Reset every side to the same scene ``seed`` (with the same obstacles)."""
         obstacles = list(obstacles)
-        remote = [s for s in self.sides if _remote(s.env)]
-        for side in remote:  # sides in their own processes reset while this one resets its own
-            side.env.call_async("reset", seed, obstacles=obstacles, perturb=perturb)
-        for side in self.sides:
-            side.obs = side.env.wait() if side in remote else side.env.reset(seed, obstacles=obstacles, perturb=perturb)
+        remote = [_remote(s.env) for s in self.sides]
+        for side, far in zip(self.sides, remote):  # sides in their own processes reset while this one resets its own
+            if far:
+                side.env.call_async("reset", seed, obstacles=obstacles, perturb=perturb)
+        observed: list[Any] = [None] * len(self.sides)
+        try:
+            for i, (side, far) in enumerate(zip(self.sides, remote)):
+                if not far:
+                    observed[i] = side.env.reset(seed, obstacles=obstacles, perturb=perturb)
+        finally:  # every started reset is collected, whatever happened here
+            for i, (side, far) in enumerate(zip(self.sides, remote)):
+                if far:
+                    observed[i] = side.env.wait()
+        for side, obs in zip(self.sides, observed):
+            side.obs = obs
             side.history.clear()
             side.history.append(self._policy_step(side.obs))
             side.figures = SideFigures()
@@ -517,18 +527,20 @@ class ClosedLoop:
         for side, action, far in zip(self.sides, actions, remote):
             if far:
                 side.env.step_async(action)
+        stepped: list[Any] = [None] * len(self.sides)
         try:
-            stepped = [None if a is None or far else s.env.step(a) for s, a, far in zip(self.sides, actions, remote)]
-        except BaseException:  # leave no side's step unanswered
-            for side, far in zip(self.sides, remote):
+            for i, (side, action, far) in enumerate(zip(self.sides, actions, remote)):
+                if action is not None and not far:
+                    stepped[i] = side.env.step(action)
+        finally:  # every started step is collected before anything else can fail
+            for i, (side, far) in enumerate(zip(self.sides, remote)):
                 if far:
-                    side.env.step_wait()
-            raise
-        for side, action, far, result in zip(self.sides, actions, remote, stepped):
+                    stepped[i] = side.env.step_wait()
+        for side, action, result in zip(self.sides, actions, stepped):
             if action is None:
                 infos.append(None)
                 continue
-            side.obs, info = side.env.step_wait() if far else result
+            side.obs, info = result
             physics, observe = getattr(side.env, "last_step_seconds", (0.0, 0.0))
             self.seconds["physics"] += physics
             self.seconds["observe"] += observe

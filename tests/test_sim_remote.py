@@ -65,6 +65,12 @@ def test_errors_in_the_simulation_process_say_what_was_wrong() -> None:
             env.reset(1)
         env.step_wait()
         env.reset(1)  # still serving after its errors
+        env.step_async(_action(obs, 0.0))
+        env._break()  # as an interrupted receive does: the answers can no longer be matched
+        with pytest.raises(RuntimeError, match="is closed"):
+            env.reset(1)
+    with EnvProcess("pour", render=False) as env:
+        env.reset(0)
         env._proc.kill()  # a child that dies says so at the next call
         env._proc.wait()
         with pytest.raises(RuntimeError, match="exited with code"):
@@ -107,8 +113,11 @@ def test_the_studio_runs_its_unguided_side_in_its_own_process_and_edits_reach_it
         np.testing.assert_allclose(there.object_position(name)[:2], here.object_position(name)[:2], atol=1e-9)
         state.move_object(name, np.array([0.62, 0.18, 0.0]))
         np.testing.assert_allclose(there.object_position(name)[:2], (0.62, 0.18), atol=1e-6)
+        before = b.obs.points.copy()
         state.set_camera("front_left")
         np.testing.assert_array_equal(there.camera.world_T_camera, here.camera.world_T_camera)
+        np.testing.assert_array_equal(a.obs.points, b.obs.points)  # both observe through the new camera
+        assert not np.array_equal(before, b.obs.points)
         frame = state.frame.sides[1]
         assert name in frame.objects, "the scene shows what the other process holds"
         state.reset(2)
@@ -118,5 +127,27 @@ def test_the_studio_runs_its_unguided_side_in_its_own_process_and_edits_reach_it
         assert process.wait(timeout=10) == 0
         assert isinstance(state.loop.envs[1], EnvProcess) and state.loop.envs[1].task.name == "brush"
         state.step_once()
+        process = state.loop.envs[1]._proc
     finally:
         state.close()
+    assert process.wait(timeout=10) == 0, "closing the studio's state ends its side process"
+
+
+def test_a_side_that_fails_here_leaves_the_other_process_answered() -> None:
+    g = GuidanceParams(mode="none", steps=2)
+    envs = [sim.Env("pour", **SMALL)]
+    envs.append(EnvProcess.like(envs[0]))
+    envs[0].reset(0)
+    loop = ClosedLoop(untrained_model(TINY, envs[0].robot.state().vector), envs, guidance=[g, g], seed=1, backend="torch")
+    try:
+        loop.reset(0)
+        loop.step()
+        loop.sides[0].queue[0] = np.zeros(10)  # a degenerate rotation: this side's step raises
+        with pytest.raises(ValueError, match="non-parallel columns"):
+            loop.step()
+        loop.reset(3)  # the other side's step was collected: the loop goes on
+        assert [f.step for f in loop.run(2)] == [2, 2]
+        np.testing.assert_array_equal(loop.sides[0].obs.points, loop.sides[1].obs.points)
+    finally:
+        for env in envs:
+            env.close()
