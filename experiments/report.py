@@ -516,11 +516,12 @@ def spread_table() -> str:
 
 def human_success_table() -> str:
     out: list[str] = []
-    out.append("| task | scripted demos (shipped), 80 epochs | human-style demos, 60 epochs |\n|---|---|---|")
-    for t in ("pour", "brush"):
+    out.append("| task | scripted demos, 80 epochs | human-style demos | their epochs | shipped |\n|---|---|---|---|---|")
+    # bottle_upright: 50 epochs on two threads (experiments/run.py ship_bottle_upright)
+    for t, epochs, shipped in (("pour", 60, "scripted"), ("brush", 60, "scripted"), ("bottle_upright", 50, "human-style")):
         old, new = load(f"{t}_success"), load(f"{t}_human_success")
         cell = lambda d: rate_ci(round(d["success_rate"] * d["episodes"]), d["episodes"]) if d else "not run"  # noqa: E731
-        out.append(f"| {t} | {cell(old)} | {cell(new)} |")
+        out.append(f"| {t} | {cell(old)} | {cell(new)} | {epochs} | {shipped} |")
     return "\n".join(out)
 
 

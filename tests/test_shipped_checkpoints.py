@@ -22,6 +22,7 @@ from studio.skills import CHECKPOINT_ROOT, SKILLS
 # (docs/results.md section 4: pour 0-10 points; tape_to_drawer's kettle 5/10 against 8/10, and
 # 3 of 6 each in a run on another load). brush with the kettle: 0/10 unguided, 6/10 clean.
 AVOIDANCE = {
+    "bottle_upright": None,  # the paper measures no avoidance on it; calibrated on the slide scenes only
     "pour": None,
     "brush": "kettle",
     "tape_to_drawer": None,
