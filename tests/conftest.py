@@ -10,9 +10,29 @@
 
 from __future__ import annotations
 
+import importlib
 import os
+import pkgutil
 
 import pytest
+
+
+def _import_anyio_eagerly() -> None:
+    """anyio imports its parts lazily, at first use: a FastAPI FileResponse in a server thread
+    imported ``anyio._core._fileio`` while another thread imported other modules. anyio is a
+    pytest plugin, so pytest's assertion rewriter compiles its modules as they import, and
+    CPython 3.11's compile is not safe in two threads at once ("SystemError: AST constructor
+    recursion depth mismatch", seen once in a full run). Import them all here, in one thread."""
+    import anyio._core
+
+    for info in pkgutil.iter_modules(anyio._core.__path__):
+        try:
+            importlib.import_module(f"anyio._core.{info.name}")
+        except ImportError:  # a part for an optional backend
+            pass
+
+
+_import_anyio_eagerly()
 
 
 @pytest.fixture(autouse=True, scope="session")
