@@ -157,13 +157,9 @@ class EnvProcess:
     def like(cls, env: Any) -> "EnvProcess":
         """An EnvProcess that observes as ``env`` (a ``sim.Env``) does: same task, cloud sizes,
         image size, rendering and camera (its pose, intrinsics and depth noise)."""
-        if isinstance(env, EnvProcess):
-            kwargs, camera = {k: env._static[k] for k in ("n_points", "n_scene_points", "image_size", "substeps")}, env.camera
-            kwargs.update(render=env._static["render_enabled"], scene_cloud=env._static["scene_cloud_enabled"])
-        else:
-            kwargs = {"n_points": env.n_points, "n_scene_points": env.n_scene_points, "image_size": tuple(env.image_size),
-                      "render": env.render_enabled, "scene_cloud": env.scene_cloud_enabled, "substeps": env.substeps}
-            camera = env.camera
+        kwargs = {"n_points": env.n_points, "n_scene_points": env.n_scene_points, "image_size": tuple(env.image_size),
+                  "render": env.render_enabled, "scene_cloud": env.scene_cloud_enabled, "substeps": env.substeps}
+        camera = env.camera
         made = cls(env.task.name, **kwargs)
         made.camera = camera
         return made

@@ -311,22 +311,29 @@ class ClosedLoop:
             raise TypeError(f"guidance must be a GuidanceParams, got {type(params).__name__}")
         self.sides[side].guidance = params
 
+    def _on_every_side(self, name: str, calls: list[tuple[tuple, dict] | None]) -> list[Any]:
+        """``side.env.<name>(*args, **kwargs)`` on every side with a call (None: skip the side),
+        the sides in their own processes (:class:`sim.remote.EnvProcess`) working while this
+        process does its own; every started call is collected, whatever fails here."""
+        far = [c is not None and _remote(s.env) for s, c in zip(self.sides, calls)]
+        for side, call, f in zip(self.sides, calls, far):
+            if f:
+                side.env.call_async(name, *call[0], **call[1])
+        results: list[Any] = [None] * len(self.sides)
+        try:
+            for i, (side, call, f) in enumerate(zip(self.sides, calls, far)):
+                if call is not None and not f:
+                    results[i] = getattr(side.env, name)(*call[0], **call[1])
+        finally:
+            for i, (side, f) in enumerate(zip(self.sides, far)):
+                if f:
+                    results[i] = side.env.wait()
+        return results
+
     def reset(self, seed: int, *, obstacles: Iterable[Any] = (), perturb: Any = None, noise_seed: int | None = None) -> None:
         """Reset every side to the same scene ``seed`` (with the same obstacles)."""
         obstacles = list(obstacles)
-        remote = [_remote(s.env) for s in self.sides]
-        for side, far in zip(self.sides, remote):  # sides in their own processes reset while this one resets its own
-            if far:
-                side.env.call_async("reset", seed, obstacles=obstacles, perturb=perturb)
-        observed: list[Any] = [None] * len(self.sides)
-        try:
-            for i, (side, far) in enumerate(zip(self.sides, remote)):
-                if not far:
-                    observed[i] = side.env.reset(seed, obstacles=obstacles, perturb=perturb)
-        finally:  # every started reset is collected, whatever happened here
-            for i, (side, far) in enumerate(zip(self.sides, remote)):
-                if far:
-                    observed[i] = side.env.wait()
+        observed = self._on_every_side("reset", [((seed,), {"obstacles": obstacles, "perturb": perturb})] * len(self.sides))
         for side, obs in zip(self.sides, observed):
             side.obs = obs
             side.history.clear()
@@ -522,20 +529,7 @@ class ClosedLoop:
             self.infer()
         infos: list[Any] = []
         actions = [None if s.figures.done else s.queue.popleft() for s in self.sides]  # (Da,) each
-        # Sides in their own processes (sim.remote.EnvProcess) step while this process steps its own.
-        remote = [a is not None and _remote(s.env) for s, a in zip(self.sides, actions)]
-        for side, action, far in zip(self.sides, actions, remote):
-            if far:
-                side.env.step_async(action)
-        stepped: list[Any] = [None] * len(self.sides)
-        try:
-            for i, (side, action, far) in enumerate(zip(self.sides, actions, remote)):
-                if action is not None and not far:
-                    stepped[i] = side.env.step(action)
-        finally:  # every started step is collected before anything else can fail
-            for i, (side, far) in enumerate(zip(self.sides, remote)):
-                if far:
-                    stepped[i] = side.env.step_wait()
+        stepped = self._on_every_side("step", [None if a is None else ((a,), {}) for a in actions])
         for side, action, result in zip(self.sides, actions, stepped):
             if action is None:
                 infos.append(None)
