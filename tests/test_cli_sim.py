@@ -1,4 +1,5 @@
-"""The `lan-o3dp sim ...` contract of docs/design.md, run as a user runs it (subprocess)."""
+"""The `lan-o3dp sim ...` contract of docs/design.md, run as a user runs it (subprocess), its
+bad-input and help cases in this process (tests/_cli.py)."""
 
 from __future__ import annotations
 
@@ -57,14 +58,19 @@ def test_sim_expert_reports_per_seed():
         (("bench", "sim", "--seeds", "0", "--json"), "integer >= 1"),
     ],
 )
-def test_bad_input_exits_2_with_a_json_error(args, message):
-    out = run(*args)
+def test_bad_input_exits_2_with_a_json_error(args, message, capsys, monkeypatch):
+    from tests._cli import run_here
+
+    out = run_here(capsys, monkeypatch, *args)  # the exit code and JSON are main()'s; the tests above run the entry point
     assert out.returncode == 2
     assert message in json.loads(out.stdout)["error"]
 
 
-def test_every_command_has_help():
+def test_every_command_has_help(capsys, monkeypatch):
+    from tests._cli import run_here
+
     top = run("--help")
     assert top.returncode == 0 and "sim" in top.stdout
     for cmd in (("sim", "info"), ("sim", "scene"), ("sim", "expert"), ("bench", "sim")):
-        assert run(*cmd, "--help").returncode == 0
+        ran = run_here(capsys, monkeypatch, *cmd, "--help")
+        assert ran.returncode == 0 and "usage: lan-o3dp" in ran.stdout, ran

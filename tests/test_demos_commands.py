@@ -33,6 +33,19 @@ def run_cli(*args: object, expect: int = 0) -> subprocess.CompletedProcess:
     return proc
 
 
+@pytest.fixture
+def cli_here(capsys, monkeypatch):
+    """``run_cli`` in this process (tests/_cli.py), for answers that need no import of their own."""
+    from tests._cli import run_here
+
+    def run(*args: object, expect: int = 0):
+        ran = run_here(capsys, monkeypatch, *map(str, args))
+        assert ran.returncode == expect, f"exit {ran.returncode}\nstdout: {ran.stdout}\nstderr: {ran.stderr[-2000:]}"
+        return ran
+
+    return run
+
+
 @pytest.fixture(scope="module")
 def store_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
     path = tmp_path_factory.mktemp("demos") / "reach.zarr"
@@ -97,7 +110,7 @@ def test_replay_re_renders_with_another_camera_and_point_count(store_path: Path,
     assert not np.array_equal(rendered.data["img"], original.data["img"])  # another view
 
 
-def test_delete_keeps_the_other_episode_intact(store_path: Path, tmp_path: Path) -> None:
+def test_delete_keeps_the_other_episode_intact(cli_here, store_path: Path, tmp_path: Path) -> None:
     path = tmp_path / "copy.zarr"
     shutil.copytree(store_path, path)
     kept = DemoStore.open(path).episode(1)
@@ -110,7 +123,7 @@ def test_delete_keeps_the_other_episode_intact(store_path: Path, tmp_path: Path)
     for key, value in kept.data.items():
         np.testing.assert_array_equal(after.data[key], value, err_msg=key)
     assert replay(store, 0).success
-    err = json.loads(run_cli("demos", "delete", path, "--episode", 4, "--json", expect=2).stdout)
+    err = json.loads(cli_here("demos", "delete", path, "--episode", 4, "--json", expect=2).stdout)
     assert str(path) in err["error"] and "no episode 4; the store has 1" in err["error"]
 
 
@@ -145,7 +158,7 @@ def test_sigkill_of_demos_collect_keeps_its_completed_episodes(tmp_path: Path) -
 
 
 @pytest.mark.slow
-def test_train_on_a_two_episode_store_writes_a_loadable_checkpoint(store_path: Path, tmp_path: Path) -> None:
+def test_train_on_a_two_episode_store_writes_a_loadable_checkpoint(cli_here, store_path: Path, tmp_path: Path) -> None:
     from policy import load_policy
 
     run = tmp_path / "run"
@@ -161,53 +174,53 @@ def test_train_on_a_two_episode_store_writes_a_loadable_checkpoint(store_path: P
     episode = DemoStore.open(store_path).episode(0)
     action = policy.select_action({"point_cloud": episode.data["point_cloud"][0], "state": episode.data["state"][0]})
     assert action.shape == (10,) and np.all(np.isfinite(action))
-    err = json.loads(run_cli("train", "--task", "pour", "--demos", store_path, "--out", run, "--json", expect=2).stdout)
+    err = json.loads(cli_here("train", "--task", "pour", "--demos", store_path, "--out", run, "--json", expect=2).stdout)
     assert "holds no episode of task 'pour'" in err["error"]
 
 
 @pytest.mark.slow
-def test_scene_baseline_trains_on_resampled_clouds_and_evaluates_at_their_size(store_path: Path, tmp_path: Path) -> None:
+def test_scene_baseline_trains_on_resampled_clouds_and_evaluates_at_their_size(cli_here, store_path: Path, tmp_path: Path) -> None:
     """The DP3 baseline's recipe: `--obs scene --points N` trains on N-point scene clouds, and
     `eval success` builds the workcell's scene cloud at the checkpoint's N."""
     run = tmp_path / "scene"
-    doc = json.loads(run_cli("train", "--task", TASK, "--demos", store_path, "--out", run, "--epochs", 1, "--obs", "scene",
+    doc = json.loads(cli_here("train", "--task", TASK, "--demos", store_path, "--out", run, "--epochs", 1, "--obs", "scene",
                              "--encoder", "dp3_mlp", "--points", 128, "--batch-size", 8, "--preset", "micro",
                              "--threads", 1, "--json", "--no-progress").stdout)
     config = json.loads((Path(doc["checkpoint"]) / "config.json").read_text())["config"]
     assert config["obs_type"] == "scene" and config["n_points"] == 128 and config["encoder"] == "dp3_mlp"
-    out = json.loads(run_cli("eval", "success", "--task", TASK, "--checkpoint", doc["checkpoint"], "--episodes", 1,
+    out = json.loads(cli_here("eval", "success", "--task", TASK, "--checkpoint", doc["checkpoint"], "--episodes", 1,
                              "--json").stdout)  # the closed loop refuses a cloud of another size
     assert out["episodes"] == 1 and out["per_episode"][0]["steps"] > 0
     assert json.loads((run / "demos.json").read_text())["points"] == 128
     for bad, why in ((0, "must be a positive number"), (99999, "cannot exceed the stored scene_point_cloud's")):
-        err = json.loads(run_cli("train", "--task", TASK, "--demos", store_path, "--out", run, "--obs", "scene",
+        err = json.loads(cli_here("train", "--task", TASK, "--demos", store_path, "--out", run, "--obs", "scene",
                                  "--points", bad, "--json", expect=2).stdout)
         assert why in err["error"]
-    err = json.loads(run_cli("train", "--task", TASK, "--demos", store_path, "--out", run, "--obs", "rgb",
+    err = json.loads(cli_here("train", "--task", TASK, "--demos", store_path, "--out", run, "--obs", "rgb",
                              "--points", 64, "--json", expect=2).stdout)
     assert "--obs rgb trains on images" in err["error"]
 
 
 @pytest.mark.slow
-def test_rgb_baseline_trains_on_resized_images_and_evaluates_at_their_size(store_path: Path, tmp_path: Path) -> None:
+def test_rgb_baseline_trains_on_resized_images_and_evaluates_at_their_size(cli_here, store_path: Path, tmp_path: Path) -> None:
     """`--obs rgb --image-size S` trains on S x S images (crops of 90% a side, as diffusion_policy's
     84 -> 76); at inference the camera renders at the stored size and the policy filters the
     images down the same way, so evaluation sees what training saw."""
     run = tmp_path / "rgb"
-    doc = json.loads(run_cli("train", "--task", TASK, "--demos", store_path, "--out", run, "--epochs", 1, "--obs", "rgb",
+    doc = json.loads(cli_here("train", "--task", TASK, "--demos", store_path, "--out", run, "--epochs", 1, "--obs", "rgb",
                              "--image-size", 48, "--batch-size", 4, "--preset", "micro", "--threads", 1,
                              "--json", "--no-progress").stdout)
     config = json.loads((Path(doc["checkpoint"]) / "config.json").read_text())["config"]
     assert config["image_size"] == [48, 48] and config["crop_size"] == [43, 43] and config["encoder"] == "resnet18"
     assert config["render_size"] == [120, 120]  # the store's images
-    out = json.loads(run_cli("eval", "success", "--task", TASK, "--checkpoint", doc["checkpoint"], "--episodes", 1,
+    out = json.loads(cli_here("eval", "success", "--task", TASK, "--checkpoint", doc["checkpoint"], "--episodes", 1,
                              "--json").stdout)
     assert out["episodes"] == 1 and out["per_episode"][0]["steps"] > 0
     assert json.loads((run / "demos.json").read_text())["image_size"] == 48
-    err = json.loads(run_cli("train", "--task", TASK, "--demos", store_path, "--out", run, "--image-size", 48,
+    err = json.loads(cli_here("train", "--task", TASK, "--demos", store_path, "--out", run, "--image-size", 48,
                              "--json", expect=2).stdout)
     assert "needs --obs rgb" in err["error"]
-    err = json.loads(run_cli("train", "--task", TASK, "--demos", store_path, "--out", run, "--obs", "rgb",
+    err = json.loads(cli_here("train", "--task", TASK, "--demos", store_path, "--out", run, "--obs", "rgb",
                              "--image-size", 160, "--json", expect=2).stdout)
     assert "shrinks the stored 120x120 images; give at most 120, got 160" in err["error"]
 
@@ -233,15 +246,15 @@ def test_collect_refuses_an_empty_out_and_a_negative_attempt_budget(tmp_path: Pa
 
 
 @pytest.mark.parametrize("command", ["info", "collect"])
-def test_a_file_name_over_the_os_limit_is_a_clear_error(tmp_path: Path, command: str) -> None:
+def test_a_file_name_over_the_os_limit_is_a_clear_error(cli_here, tmp_path: Path, command: str) -> None:
     path = tmp_path / ("d" * 300 + ".zarr")
     args = [path] if command == "info" else ["--task", TASK, "--episodes", 1, "--out", path, "--no-progress"]
-    proc = run_cli("demos", command, *args, "--json", expect=2)
+    proc = cli_here("demos", command, *args, "--json", expect=2)
     assert "File name too long" in json.loads(proc.stdout)["error"] and "Traceback" not in proc.stderr
 
 
-def test_a_failed_train_init_leaves_no_run_folder(store_path: Path, tmp_path: Path) -> None:
+def test_a_failed_train_init_leaves_no_run_folder(cli_here, store_path: Path, tmp_path: Path) -> None:
     run = tmp_path / "never"
-    err = json.loads(run_cli("train", "--task", TASK, "--demos", store_path, "--out", run, "--epochs", 1,
+    err = json.loads(cli_here("train", "--task", TASK, "--demos", store_path, "--out", run, "--epochs", 1,
                              "--init", tmp_path / "no-such-checkpoint", "--json", expect=2).stdout)["error"]
     assert "no-such-checkpoint" in err and not run.exists()

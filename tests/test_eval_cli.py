@@ -90,18 +90,13 @@ def test_eval_avoidance_gives_one_row_per_mode_on_the_same_scene(checkpoint):
 def test_eval_bad_input_is_a_clear_error(checkpoint, args, message, capsys, monkeypatch):
     """In this process (a subprocess spends its seconds importing); the exit code and the one
     JSON document are the CLI's, as ``test_the_eval_command_line_reports_bad_input`` checks."""
-    from studio.cli import main
+    from tests._cli import run_here
 
     if "--checkpoint" not in args:
         args = (*args, "--checkpoint", checkpoint)
-    monkeypatch.setattr(sys, "argv", ["lan-o3dp", "eval", *args])  # argparse's own errors read it
-    capsys.readouterr()
-    try:
-        code = main(["eval", *args])
-    except SystemExit as exc:
-        code = exc.code
-    out = capsys.readouterr().out
-    assert code == 2, out
+    ran = run_here(capsys, monkeypatch, "eval", *args)
+    out = ran.stdout
+    assert ran.returncode == 2, out
     assert message in json.loads(out)["error"]
 
 

@@ -181,24 +181,30 @@ def _cli(*args: str) -> subprocess.CompletedProcess:
                           timeout=300, env={**os.environ, "LAN_O3DP_LLM_BASE_URL": ""})
 
 
-def test_cli_parse_prints_the_plan_or_the_error(tmp_path) -> None:
+def test_cli_parse_prints_the_plan_or_the_error(tmp_path, capsys, monkeypatch) -> None:
+    from tests._cli import run_here
+
     path = tmp_path / "OBJECTS.json"
     path.write_text(json.dumps(KITCHEN))
     ok = _cli("parse", "tip the bowl into the skillet, keep away from the teapot", "--objects", str(path), "--json")
-    assert ok.returncode == 0, ok.stderr
+    assert ok.returncode == 0, ok.stderr  # the entry point itself, in a subprocess
     plan = json.loads(ok.stdout)
     assert plan["skill"] == "pour" and plan["targets"] == ["bowl", "pan"] and plan["obstacles"] == ["kettle"]
-    bad = _cli("parse", "pour the bowl into the bucket", "--objects", str(path), "--skills", "pour,brush", "--json")
+    bad = run_here(capsys, monkeypatch, "parse", "pour the bowl into the bucket", "--objects", str(path), "--skills",
+                   "pour,brush", "--json", env={"LAN_O3DP_LLM_BASE_URL": ""})
     assert bad.returncode == 2
     assert json.loads(bad.stdout) == {"error": "no object matches 'bucket'; the scene has bowl, pan, kettle, laptop"}
 
 
-def test_bench_parse_reports_latency(tmp_path) -> None:
+def test_bench_parse_reports_latency(tmp_path, capsys, monkeypatch) -> None:
+    from tests._cli import run_here
+
     cases = {"scenes": {"k": KITCHEN}, "cases": [{"scene": "k", "text": "pour the bowl into the pan"},
                                                   {"scene": "k", "text": "fly to the moon"}]}
     path = tmp_path / "cases.json"
     path.write_text(json.dumps(cases))
-    run = _cli("bench", "parse", "--cases", str(path), "--repeat", "2", "--json")
+    run = run_here(capsys, monkeypatch, "bench", "parse", "--cases", str(path), "--repeat", "2", "--json",
+                   env={"LAN_O3DP_LLM_BASE_URL": ""})
     assert run.returncode == 0, run.stderr
     result = json.loads(run.stdout)
     assert result["parses"] == 4 and 0 < result["median_ms"] <= result["p90_ms"] <= result["max_ms"]

@@ -43,12 +43,14 @@ def test_bench_policy_times_onnx_with_and_without_spinning() -> None:
     assert len(off) == len(on) > 0 and len(off) + len(on) == len(rows)
 
 
-def test_bench_errors_are_json_with_exit_2(tmp_path: Path) -> None:
-    out = lan("bench", "policy", "--json", "--preset", "huge")
+def test_bench_errors_are_json_with_exit_2(tmp_path: Path, capsys, monkeypatch) -> None:
+    from tests._cli import run_here
+
+    out = run_here(capsys, monkeypatch, "bench", "policy", "--json", "--preset", "huge")
     assert out.returncode == 2 and "presets are" in json.loads(out.stdout)["error"]
-    out = lan("bench", "policy", "--json", "--onnx-spinning", "sometimes")
+    out = run_here(capsys, monkeypatch, "bench", "policy", "--json", "--onnx-spinning", "sometimes")
     assert out.returncode == 2 and "off, on, or both" in json.loads(out.stdout)["error"]
-    out = lan("bench", "guidance", "--json", "--checkpoint", str(tmp_path / "missing"))
+    out = lan("bench", "guidance", "--json", "--checkpoint", str(tmp_path / "missing"))  # the entry point itself
     assert out.returncode == 2 and "does not exist" in json.loads(out.stdout)["error"]
 
 
