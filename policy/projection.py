@@ -32,7 +32,12 @@ The detour side: the first intrusion picks the side of the obstacle the plan alr
 passes on (the nearest body point relative to the obstacle's centre, across the plan's
 direction). The caller keeps it between inferences (``side``), so a push toward the other
 side is mirrored onto the chosen one and the nearest point cannot flip the detour from left
-to right between two inferences (hysteresis).
+to right between two inferences (hysteresis). Only a plan that goes somewhere has a side: one
+that covers under 5 cm (pour hovering over the pan, its held bowl tilting toward an obstacle
+beside it) is moved straight out, and the path direction of step 2 is a chord over seven
+waypoints, zero where the plan moves under 1 cm a waypoint, so a plan's jitter cannot cancel
+the way out. Before that rule, such a plan was pushed along the side kept from the transfer
+and walked 30 cm back over the obstacle in 21 iterations (a blocked pour scene with the phone).
 
 Before the plan runs, :func:`project` limits its speed (no step longer than 1.2 times the
 sampled plan's longest, starting from where the robot was last sent) and verifies its
@@ -55,6 +60,9 @@ TOLERANCE = 1e-3  # metres of missing clearance that count as clear
 VERIFY_SHARE = 0.9  # of the margin, for an executed waypoint to pass
 STEP_ALLOWANCE = 1.2  # a corrected step may be this much longer than the sampled plan's longest
 MIN_STEP_LIMIT = 0.03  # metres per control step that always pass
+TANGENT_WINDOW = 3  # waypoints either side for a path direction
+DIRECTED = 0.05  # metres the plan must cover over its horizon to have a side to go around on
+STILL_SPEED = 0.01  # metres a waypoint: a plan slower than this along its chord has no direction
 PARTS = ("gripper", "grasped", "arm")  # what a body point belongs to, in the order they are stacked
 
 
@@ -167,11 +175,17 @@ def _nearest(tree: cKDTree, cloud: np.ndarray, points: np.ndarray, radius: np.nd
     return surface[rows, j], j, np.where(norm > 1e-9, away / np.maximum(norm, 1e-9), 0.0)
 
 
-def _tangents(positions: np.ndarray) -> np.ndarray:
-    """Unit path tangents ``(Ta, 3)`` by central differences (zero where the plan stands still)."""
-    d = np.gradient(positions, axis=0)
+def _tangents(positions: np.ndarray, *, window: int = TANGENT_WINDOW, still: float = STILL_SPEED) -> np.ndarray:
+    """Unit path tangents ``(Ta, 3)``: the chord over ``window`` waypoints either side, zero
+    where that chord covers less than ``still`` metres a waypoint (a plan that hovers and
+    jitters, as pour's does over the pan, has no direction to keep)."""
+    ta = len(positions)
+    idx = np.arange(ta)
+    lo, hi = np.maximum(idx - window, 0), np.minimum(idx + window, ta - 1)
+    d = positions[hi] - positions[lo]
     norm = np.linalg.norm(d, axis=1, keepdims=True)
-    return np.where(norm > 1e-3, d / np.maximum(norm, 1e-9), 0.0)
+    moving = norm > still * np.maximum(hi - lo, 1)[:, None]
+    return np.where(moving, d / np.maximum(norm, 1e-9), 0.0)
 
 
 def _across(positions: np.ndarray, fallback: np.ndarray) -> np.ndarray:
@@ -235,6 +249,11 @@ def project(
     before, _, _ = _nearest(tree, cloud, points, radius)
     kept = None if (side is None or not hysteresis) else np.asarray(side, np.float64)
     chosen = kept
+    # A plan that covers less than DIRECTED over its horizon (pour holding the bowl over the pan)
+    # is going nowhere it could go around on: it neither picks nor follows a side, each point
+    # moves straight out (the side kept from the transfer stays for the next plan that moves).
+    chord = pos[-1, :2] - pos[start - 1 if start else 0, :2]
+    directed = float(np.linalg.norm(chord)) >= DIRECTED
     done = 0
     for done in range(1, iterations + 1):
         points, _, _ = _body_points(pos, rot, bodies)
@@ -248,17 +267,20 @@ def project(
         n = away - (away * t).sum(1, keepdims=True) * t  # around the obstacle, not along the path
         n[:, 2] = np.maximum(n[:, 2], 0.0)  # never down into the table
         deepest = int(missing.argmax())
-        u = _across(pos, pos[deepest, :2] - centre[:2])
-        if chosen is None:  # the side the plan already passes on
-            lateral = float(u @ (points[deepest, 0] - centre))
-            sign = 1.0 if lateral >= 0 else -1.0
-            chosen = sign * u
-        want = 1.0 if float(u @ chosen) >= 0 else -1.0
-        lat = n @ u
-        wrong = lat * want < 0
-        n[wrong] -= 2.0 * lat[wrong, None] * u  # mirrored onto the chosen side
+        if directed:
+            u = _across(pos, pos[deepest, :2] - centre[:2])
+            if chosen is None:  # the side the plan already passes on
+                lateral = float(u @ (points[deepest, 0] - centre))
+                chosen = (1.0 if lateral >= 0 else -1.0) * u
+            want = 1.0 if float(u @ chosen) >= 0 else -1.0
+            lat = n @ u
+            wrong = lat * want < 0
+            n[wrong] -= 2.0 * lat[wrong, None] * u  # mirrored onto the chosen side
+            fallback = np.broadcast_to(want * u, n.shape)  # head-on: to the chosen side
+        else:
+            fallback = np.concatenate([away[:, :2], np.maximum(away[:, 2:], 0.0)], axis=1)  # straight out
         norm = np.linalg.norm(n, axis=1, keepdims=True)
-        n = np.where(norm > 0.2, n / np.maximum(norm, 1e-9), want * u)  # head-on: to the chosen side
+        n = np.where(norm > 0.2, n / np.maximum(norm, 1e-9), fallback)
         g = missing[:, None] * n
         delta = inv @ g
         biggest = float(np.linalg.norm(delta, axis=1).max())

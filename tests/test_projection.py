@@ -165,3 +165,24 @@ def test_a_plan_that_snaps_back_after_a_detour_is_slowed_to_the_policys_speed() 
     steps = np.linalg.norm(np.diff(out.actions[:, :3], axis=0), axis=1)
     assert steps.max() <= step_limit(plan[:, :3]) + 1e-6
     assert np.linalg.norm(out.actions[1, :3] - anchor) < 0.04  # no 12 cm jump in one control step
+
+
+def test_a_plan_that_hovers_beside_an_obstacle_moves_straight_out_not_to_the_kept_side() -> None:
+    """Pour holds the bowl over the pan and jitters there; a standing plate beside the pan came
+    within the margin while the side kept from the transfer pointed elsewhere. The correction
+    then pushed along that side and walked the whole plan 30 cm back over the plate (seen on a
+    blocked-path scene). A plan that goes nowhere keeps no side: it moves away from the plate."""
+    plate = np.stack(np.meshgrid(np.linspace(0.495, 0.586, 10), np.linspace(0.029, 0.061, 4), np.linspace(0.0, 0.2, 21),
+                                 indexing="ij"), -1).reshape(-1, 3)
+    n = 16
+    plan = np.zeros((n, 10))
+    plan[:, 0], plan[:, 2] = 0.51, 0.19
+    plan[:, 1] = 0.11 + 0.03 * np.sin(np.arange(n) * 2.1)  # back and forth across 6 cm, toward and away from the plate
+    plan[:, 3:9], plan[:, 9] = DOWN6, 1.0
+    assert clearance(plan, plate)[1:].min() < 0.01
+    out = project(plan, plate, Bodies(), margin=0.04, smooth=20.0, start=1, n_execute=8,
+                  side=np.array([-1.0, 0.0, 0.0]), anchor=plan[0, :3])  # the transfer's side: toward -x
+    moved = out.actions[:, :3] - plan[:, :3]
+    assert clearance(out.actions, plate)[1:].min() >= 0.04 - 2e-3
+    assert np.abs(moved[:, 0]).max() < 0.01, "the hovering plan was pushed along the kept side"
+    assert moved[:, 1].max() > 0.02 and out.moved < 0.08  # away from the plate (+y), by about the intrusion
