@@ -57,3 +57,37 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(before)
+
+
+# ----- scheduling under pytest-xdist (`make test`: --dist loadfile) -----
+# The files that drive Chromium share one work unit, so two browsers (each with a studio and
+# software WebGL) never run at once on a 2-core machine; a full run measured each browser test
+# at about twice its time alone when they overlapped. The longest units start first, so the
+# run does not end with one worker busy on a late long file while the other waits (xdist's own
+# order, by number of tests, started the browser files last).
+BROWSER_FILES = ("test_studio_browser.py", "test_collect_browser.py", "test_teleop_browser.py", "test_teleop_panel.py")
+LONG_FIRST = ("browser", "test_shipped_checkpoints.py", "test_demos_commands.py", "test_sim.py", "test_eval_cli.py")
+
+
+def _unit(path_name: str) -> str:
+    return "browser" if path_name in BROWSER_FILES else path_name
+
+
+def pytest_collection_modifyitems(items):
+    rank = {u: i for i, u in enumerate(LONG_FIRST)}
+    items.sort(key=lambda item: rank.get(_unit(item.path.name), len(rank)))  # stable: file order kept otherwise
+
+
+def pytest_xdist_make_scheduler(config, log):
+    if config.getoption("dist", None) != "loadfile":
+        return None
+    from xdist.scheduler import LoadFileScheduling
+
+    config.option.loadscopereorder = False  # xdist would sort units by test count: a few long browser tests last
+
+    class BrowsersTogether(LoadFileScheduling):
+        def _split_scope(self, nodeid: str) -> str:
+            path = nodeid.split("::", 1)[0]
+            return "browser" if path.rsplit("/", 1)[-1] in BROWSER_FILES else path
+
+    return BrowsersTogether(config, log)
