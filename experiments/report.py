@@ -703,6 +703,34 @@ def project_shown_table() -> str:
     return "\n".join(out) if found else "Not run (`python experiments/run.py project_shown`)."
 
 
+# The projection's hover rule (issue 19): project mode alone, the code before and after, one machine.
+HOVER_SETTINGS = (("pour", "phone"), ("pour", "bottle"), ("brush", "kettle"))
+
+
+def project_hover_table() -> str:
+    """Before and after the hover rule on the same scenes: rates, contact steps, and the scenes
+    only one of the two made successful and collision-free (paired)."""
+    out = ["| task | obstacle | code | success | collision-free | success and collision-free | contact steps | "
+           "paired: this one only |", "|---|---|---|---|---|---|---|---|"]
+    found = False
+    for t, o in HOVER_SETTINGS:
+        docs = {c: load(f"project_hover/{c}_{t}_{o}") for c in ("old", "new")}
+        if not all(docs.values()):
+            out.append(f"| {t} | {o} | not run | | | | | |")
+            continue
+        found = True
+        ok = {c: {ep[0]["seed"]: ep[0]["success"] and ep[0]["collision_free"] for ep in d["per_episode"]}
+              for c, d in docs.items()}
+        for c, label, other in (("old", "before", "new"), ("new", "after", "old")):
+            recs = [ep[0] for ep in docs[c]["per_episode"]]
+            n = len(recs)
+            only = sum(v and not ok[other].get(seed, False) for seed, v in ok[c].items())
+            out.append(f"| {t} | {o} | {label} | {sum(r['success'] for r in recs)}/{n} | "
+                       f"{sum(r['collision_free'] for r in recs)}/{n} | **{rate_ci(sum(ok[c].values()), n)}** | "
+                       f"{sum(r['collision_steps'] for r in recs)} | {only} |")
+    return "\n".join(out) if found else "Not run (the commands above, before and after the rule)."
+
+
 def project_ablation_table() -> str:
     """Variants of the project mode as sides of one batch (experiments/project_ablation.py)."""
     out: list[str] = []
@@ -764,6 +792,7 @@ SECTIONS = {
     "project": project_table,
     "project_ablation": project_ablation_table,
     "project_shown": project_shown_table,
+    "project_hover": project_hover_table,
 }
 
 
