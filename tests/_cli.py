@@ -23,15 +23,23 @@ class Ran:
 
 def run_here(capsys: Any, monkeypatch: Any, *args: str, env: dict[str, str] | None = None) -> Ran:
     """``lan-o3dp *args`` through :func:`studio.cli.main`, with ``env`` set for the call."""
+    import torch
+
     from studio.cli import main
 
     for key, value in (env or {}).items():
         monkeypatch.setenv(key, value)
     monkeypatch.setattr(sys, "argv", ["lan-o3dp", *args])  # argparse names the program from it
     capsys.readouterr()
+    threads, rng = torch.get_num_threads(), torch.random.get_rng_state()  # train and eval set both
     try:
         code = main(list(args))
     except SystemExit as exc:  # argparse's --help and usage errors
         code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
+    finally:
+        torch.set_num_threads(threads)
+        torch.random.set_rng_state(rng)
     out = capsys.readouterr()
+    if code == 130:  # main() turns Ctrl-C into its exit code; the test run should stop instead
+        raise KeyboardInterrupt
     return Ran(int(code), out.out, out.err)

@@ -78,6 +78,7 @@ def pytest_collection_modifyitems(items):
     items.sort(key=lambda item: rank.get(_unit(item.path.name), len(rank)))  # stable: file order kept otherwise
 
 
+@pytest.hookimpl(optionalhook=True)  # a hook of pytest-xdist's: unknown without it (-p no:xdist)
 def pytest_xdist_make_scheduler(config, log):
     if config.getoption("dist", None) != "loadfile":
         return None
