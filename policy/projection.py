@@ -19,8 +19,9 @@ One iteration (Ratliff et al., "CHOMP", 2009, for the metric):
 1. clearance ``d_i``: the smallest surface distance between waypoint ``i``'s bodies and the
    obstacle points; the missing clearance ``m_i = relu(margin - d_i)``;
 2. direction ``n_i``: from the nearest obstacle point to the nearest body point, with its
-   component along the path removed (a detour goes around, it does not stop or rush), never
-   downward, and turned to the side chosen for this detour (see below);
+   component along the path removed where the plan moves at least 1 cm a waypoint (a detour
+   goes around, it does not stop or rush), never downward, and turned to the side chosen for
+   this detour (see below);
 3. push ``g_i = m_i n_i`` (the gradient of ``1/2 sum_i m_i^2``: proportional to the
    intrusion, zero outside the margin), spread over the horizon by the smoothness metric
    ``M = I + beta L^T L`` (``L`` the second difference over waypoints, the waypoints before
@@ -33,8 +34,9 @@ passes on (the nearest body point relative to the obstacle's centre, across the 
 direction). The caller keeps it between inferences (``side``), so a push toward the other
 side is mirrored onto the chosen one and the nearest point cannot flip the detour from left
 to right between two inferences (hysteresis). Only a plan that goes somewhere has a side: one
-that covers under 5 cm (pour hovering over the pan, its held bowl tilting toward an obstacle
-beside it) is moved straight out, and the path direction of step 2 is a chord over seven
+whose horizontal chord, from where the robot was sent to its last waypoint, is under 5 cm
+(pour hovering over the pan, its held bowl tilting toward an obstacle beside it) is moved
+straight out, and the path direction of step 2 is a chord over seven
 waypoints, zero where the plan moves under 1 cm a waypoint, so a plan's jitter cannot cancel
 the way out. Before that rule, such a plan was pushed along the side kept from the transfer
 and walked 30 cm back over the obstacle in 21 iterations (a blocked pour scene with the phone).
@@ -249,9 +251,10 @@ def project(
     before, _, _ = _nearest(tree, cloud, points, radius)
     kept = None if (side is None or not hysteresis) else np.asarray(side, np.float64)
     chosen = kept
-    # A plan that covers less than DIRECTED over its horizon (pour holding the bowl over the pan)
-    # is going nowhere it could go around on: it neither picks nor follows a side, each point
-    # moves straight out (the side kept from the transfer stays for the next plan that moves).
+    # A plan whose horizontal chord is under DIRECTED (pour holding the bowl over the pan; a lift
+    # straight up or an out-and-back counts too) is going nowhere it could go around on: it
+    # neither picks nor follows a side, each point moves straight out (the side kept from the
+    # transfer stays for the next plan that moves).
     chord = pos[-1, :2] - pos[start - 1 if start else 0, :2]
     directed = float(np.linalg.norm(chord)) >= DIRECTED
     done = 0

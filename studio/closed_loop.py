@@ -72,7 +72,7 @@ def resolve_backend(backend: str) -> str:
 
 def _remote(env: Any) -> bool:
     """True for a simulation in its own process (:class:`sim.remote.EnvProcess`)."""
-    return getattr(type(env), "step_async", None) is not None
+    return getattr(type(env), "call_async", None) is not None
 
 
 def env_options(config: Any) -> dict[str, Any]:
@@ -314,20 +314,29 @@ class ClosedLoop:
     def _on_every_side(self, name: str, calls: list[tuple[tuple, dict] | None]) -> list[Any]:
         """``side.env.<name>(*args, **kwargs)`` on every side with a call (None: skip the side),
         the sides in their own processes (:class:`sim.remote.EnvProcess`) working while this
-        process does its own; every started call is collected, whatever fails here."""
+        process does its own. Every call started in another process is collected, whatever
+        fails here or there; the first error is raised after that."""
         far = [c is not None and _remote(s.env) for s, c in zip(self.sides, calls)]
-        for side, call, f in zip(self.sides, calls, far):
-            if f:
-                side.env.call_async(name, *call[0], **call[1])
         results: list[Any] = [None] * len(self.sides)
+        started: list[int] = []
+        error: BaseException | None = None
         try:
+            for i, (side, call, f) in enumerate(zip(self.sides, calls, far)):
+                if f:
+                    side.env.call_async(name, *call[0], **call[1])
+                    started.append(i)
             for i, (side, call, f) in enumerate(zip(self.sides, calls, far)):
                 if call is not None and not f:
                     results[i] = getattr(side.env, name)(*call[0], **call[1])
-        finally:
-            for i, (side, f) in enumerate(zip(self.sides, far)):
-                if f:
-                    results[i] = side.env.wait()
+        except BaseException as exc:
+            error = exc
+        for i in started:
+            try:
+                results[i] = self.sides[i].env.wait()
+            except BaseException as exc:
+                error = error or exc
+        if error is not None:
+            raise error
         return results
 
     def reset(self, seed: int, *, obstacles: Iterable[Any] = (), perturb: Any = None, noise_seed: int | None = None) -> None:
