@@ -6,12 +6,14 @@ import asyncio
 import logging
 import time
 
+import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
 from policy import PolicyConfig
 from studio.web.api import RedactTokens, make_check_token
 from studio.web.app import Studio, default_env_factory, free_port
+from tests._viewer import viewer
 from tests._wait import poll as _wait
 
 TOKEN = "test-token-123"
@@ -297,6 +299,36 @@ def test_scene_edits_reach_both_sides_and_a_new_checkpoint_loads_without_restart
     assert state.loop.n_inferences == 1
 
 
+def test_with_no_viewer_the_scene_sends_nothing_and_a_viewer_that_connects_sees_the_robot_move(studio) -> None:
+    """The scene thread built and sent every update with no page open: on the command line's
+    `--no-page` benchmark that made each inference 2-3x slower."""
+    studio.runner.pause()
+    assert _wait(lambda: not studio.server.get_clients(), 10)
+    n, skipped = studio.scene.updates, studio.scene.skipped
+    assert _wait(lambda: studio.scene.skipped > skipped + 10, 20)
+    assert studio.scene.updates == n, "scene updates were pushed with no viewer connected"
+    sent = []
+    robot = studio.scene.sides[0].robot
+    original = robot.update_cfg
+    robot.update_cfg = lambda cfg: (sent.append(cfg), original(cfg))
+    try:
+        step = studio.state.loop.control_step
+        studio.runner.single_step()  # moves the robot while nobody watches
+        assert _wait(lambda: studio.state.loop.control_step > step, 30)
+        q = studio.state.frame.sides[0].joints
+        assert studio.scene.updates == n and not sent
+        with viewer(studio.viser_port) as v:
+            assert _wait(lambda: studio.scene.updates > n + 5 and v.messages > 0, 20), "a connected viewer got no updates"
+            assert _wait(lambda: sent and np.abs(sent[-1][:7] - q[:7]).max() < 1e-5, 20), \
+                "the viewer was not brought to the robot's pose"
+        assert _wait(lambda: not studio.server.get_clients(), 10)
+        n, skipped = studio.scene.updates, studio.scene.skipped
+        assert _wait(lambda: studio.scene.skipped > skipped + 10, 20)
+        assert studio.scene.updates <= n + 1, "updates went on after the viewer left"
+    finally:
+        del robot.update_cfg
+
+
 def test_a_paused_studio_stops_sending_robot_poses_and_a_step_sends_them(studio) -> None:
     """An idle studio re-sent both robots' unchanged poses 30 times a second (~20% of a core)."""
     studio.runner.pause()
@@ -305,20 +337,21 @@ def test_a_paused_studio_stops_sending_robot_poses_and_a_step_sends_them(studio)
     originals = [r.update_cfg for r in robots]
     for i, r in enumerate(robots):
         r.update_cfg = lambda cfg, i=i: (sent.append(i), originals[i](cfg))
-    try:
-        def quiet() -> bool:  # ten scene updates without a robot pose sent
-            sent.clear()
-            n = studio.scene.updates
-            assert _wait(lambda: studio.scene.updates > n + 10, 20)
-            return not sent
+    with viewer(studio.viser_port):
+        try:
+            def quiet() -> bool:  # ten scene updates without a robot pose sent
+                sent.clear()
+                n = studio.scene.updates
+                assert _wait(lambda: studio.scene.updates > n + 10, 20)
+                return not sent
 
-        # the step in progress and the view's interpolation toward it finish, then nothing is sent
-        assert _wait(quiet, 60), f"{len(sent)} unchanged robot poses re-sent in ten updates while paused"
-        studio.runner.single_step()  # the Step button
-        assert _wait(lambda: set(sent) == {0, 1}, 30), "a control step moved no robot in the view"
-    finally:
-        for r in robots:
-            del r.update_cfg
+            # the step in progress and the view's interpolation toward it finish, then nothing is sent
+            assert _wait(quiet, 60), f"{len(sent)} unchanged robot poses re-sent in ten updates while paused"
+            studio.runner.single_step()  # the Step button
+            assert _wait(lambda: set(sent) == {0, 1}, 30), "a control step moved no robot in the view"
+        finally:
+            for r in robots:
+                del r.update_cfg
 
 
 def test_uvicorn_access_log_never_prints_the_token(studio, capfd) -> None:

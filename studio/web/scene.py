@@ -271,6 +271,7 @@ class Scene:
         self.show_camera = True
         self.scrub: int | None = None  # a fixed denoising step to show (presenter mode)
         self.updates = 0  # frames pushed (the page counts what it receives; see the benchmark)
+        self.skipped = 0  # update periods passed with no viewer connected
         self.update_ms = 0.0  # moving average of the time one update takes
         self.animation_fraction = 0.7  # of the interval until the next inference
         self.mode = "Deploy"
@@ -372,7 +373,11 @@ class Scene:
                             f"/{msg.get('target_episodes', '')} · {'REC' if msg.get('recording') else 'not recording'}")
 
     def update(self) -> None:
-        """Push one scene update from the latest frame."""
+        """Push one scene update from the latest frame; nothing while no viewer is connected and
+        nothing is recorded (a client that connects gets viser's stored scene, then the next update)."""
+        if self.recorder is None and not self.server.get_clients():
+            self.skipped += 1
+            return
         if self.mode == "Collect" and self.teleop_nodes is not None:
             self._update_teleop()
             self.updates += 1
