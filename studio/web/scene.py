@@ -2,7 +2,8 @@
 
 Per side (offset along y, the guided side on the left of the default view):
 
-- the Panda from pybullet_data's URDF (yourdfpy with a ``package://`` handler, ViserUrdf),
+- the Panda from pybullet_data's URDF (yourdfpy with a ``package://`` handler, ViserUrdf), its
+  big meshes decimated for software WebGL,
   joint states interpolated between control steps; objects as meshes; the table;
 - object-centric clouds coloured by role (targets green/teal, obstacles red), the closest
   obstacle point ``C_ob`` and the Q* region around it (a sphere, or a cylinder with ``xy_only``);
@@ -19,6 +20,7 @@ pybullet, so a long inference never stalls the view.
 from __future__ import annotations
 
 import base64
+import functools
 import threading
 import time
 from pathlib import Path
@@ -35,8 +37,62 @@ OBSTACLE_COLOUR = (230, 40, 40)
 TABLE_COLOUR = (200, 175, 140)
 
 
-def panda_urdf() -> Any:
-    """pybullet_data's Panda as a yourdfpy URDF, ``package://`` resolved against its folder."""
+# Triangles of each visual mesh of the drawn Panda at most. Its meshes hold 103k triangles, 78k
+# of them in six, textured: in software WebGL (a laptop with no GPU driver, a remote desktop,
+# headless Chromium) a page with the two robots drew a frame every 3 s. Textures baked into vertex
+# colours gave 9 frames a second, and the meshes cut to this as well (20k triangles) 26-32.
+VIEW_TRIANGLES = 1000
+
+
+def panda_urdf(triangles: int | None = VIEW_TRIANGLES) -> Any:
+    """pybullet_data's Panda as a yourdfpy URDF, ``package://`` resolved against its folder, each
+    visual mesh decimated to at most ``triangles`` (``None``: the original meshes)."""
+    urdf = _load_panda_urdf()
+    if triangles is not None:
+        urdf.scene.geometry.update(_decimated_meshes(triangles))
+    return urdf
+
+
+@functools.lru_cache(maxsize=2)
+def _decimated_meshes(triangles: int) -> dict[str, Any]:
+    """The Panda's visual meshes with their textures baked into vertex colours (glTF and three.js
+    take those as linear), duplicate vertices merged, and those over ``triangles`` reduced to it
+    (open3d's quadric decimation)."""
+    import open3d as o3d
+    import trimesh
+
+    out = {}
+    for name, mesh in _load_panda_urdf().scene.geometry.items():
+        colours = np.asarray(_vertex_colours(mesh), np.float64)[:, :3] / 255.0
+        o3 = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(mesh.vertices), o3d.utility.Vector3iVector(mesh.faces))
+        o3.vertex_colors = o3d.utility.Vector3dVector(colours)
+        o3 = o3.remove_duplicated_vertices()
+        if len(mesh.faces) > triangles:
+            o3 = o3.simplify_quadric_decimation(target_number_of_triangles=triangles)
+        small = trimesh.Trimesh(np.asarray(o3.vertices), np.asarray(o3.triangles), process=False)
+        srgb = np.clip(np.asarray(o3.vertex_colors), 0.0, 1.0)
+        linear = np.where(srgb <= 0.04045, srgb / 12.92, ((srgb + 0.055) / 1.055) ** 2.4)  # glTF's vertex colours are linear
+        rgb = np.round(linear * 255.0).astype(np.uint8)
+        small.visual = trimesh.visual.ColorVisuals(small, vertex_colors=np.hstack([rgb, np.full((len(rgb), 1), 255, np.uint8)]))
+        out[name] = small
+    return out
+
+
+def _vertex_colours(mesh: Any) -> np.ndarray:
+    """RGBA per vertex as the original mesh is drawn: its texture at each vertex's texture
+    coordinate where it has one, else its material's (or its own) colour."""
+    import trimesh
+
+    visual = mesh.visual
+    material = getattr(visual, "material", None)
+    if material is not None and getattr(material, "image", None) is not None and getattr(visual, "uv", None) is not None:
+        return trimesh.visual.color.uv_to_color(visual.uv, material.image)
+    if material is not None:
+        return np.tile(material.main_color, (len(mesh.vertices), 1))
+    return visual.vertex_colors
+
+
+def _load_panda_urdf() -> Any:
     import pybullet_data
     import yourdfpy
 

@@ -1,0 +1,22 @@
+"""The Panda the studio draws: light enough for software WebGL, the same shape and colours."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from studio.web.scene import VIEW_TRIANGLES, panda_urdf
+
+
+def test_the_drawn_panda_is_decimated_but_keeps_its_shape_and_colours() -> None:
+    original, drawn = panda_urdf(None).scene.geometry, panda_urdf().scene.geometry
+    assert set(drawn) == set(original), "a link mesh went missing"
+    assert sum(len(m.faces) for m in original.values()) > 100_000
+    assert sum(len(m.faces) for m in drawn.values()) < 25_000  # ~1 frame/s against ~30 in headless Chromium
+    for name, mesh in drawn.items():
+        assert len(mesh.faces) <= max(VIEW_TRIANGLES, len(original[name].faces))
+        assert not hasattr(mesh.visual, "uv"), f"{name} still has a texture: software WebGL draws those slowly"
+        # the same shape: bounding boxes within 3 mm
+        assert np.abs(mesh.bounds - original[name].bounds).max() < 3e-3, name
+    shade = {name: float(np.asarray(m.visual.vertex_colors)[:, :3].mean()) for name, m in drawn.items()}
+    # white links and dark joint rings, both kept (a texture lost to a single grey would fail this)
+    assert max(shade.values()) > 200 and min(shade.values()) < 60, shade
