@@ -731,6 +731,21 @@ def project_hover_table() -> str:
     return "\n".join(out) if found else "Not run (the commands above, before and after the rule)."
 
 
+def bench_before_after_table(name: str) -> str:
+    """A `bench studio` comparison of two commits (medians over the runs of each), one row a setting."""
+    doc = load(name)
+    if not doc:
+        return f"Not run (`docs/results/{name}.json`)."
+    out = ["| setting | real-time factor, before | after | ratio | inference ms, before | after | scene updates the "
+           "page got a second, before | after | frames it drew a second, before | after |",
+           "|---|---|---|---|---|---|---|---|---|---|"]
+    for s in doc["summary"]:
+        page = [s.get(f"page_{what}_per_s_{w}", "-") for what in ("updates", "frames_drawn") for w in ("before", "after")]
+        out.append(f"| {s['setting']} | {s['real_time_factor_before']} | {s['real_time_factor_after']} | {s['ratio']}x | "
+                   f"{s['inference_ms_before']:.0f} | {s['inference_ms_after']:.0f} | {' | '.join(map(str, page))} |")
+    return "\n".join(out)
+
+
 def project_ablation_table() -> str:
     """Variants of the project mode as sides of one batch (experiments/project_ablation.py)."""
     out: list[str] = []
@@ -793,6 +808,8 @@ SECTIONS = {
     "project_ablation": project_ablation_table,
     "project_shown": project_shown_table,
     "project_hover": project_hover_table,
+    "bench_no_viewer": lambda: bench_before_after_table("bench_studio_no_viewer"),
+    "bench_page_meshes": lambda: bench_before_after_table("bench_studio_page_meshes"),
 }
 
 

@@ -52,7 +52,8 @@ def panda_urdf(*, simplified: bool = True) -> str:
     decimation) from 102k to about 20k triangles in all. TinyRenderer's cost grows with
     triangles, not pixels: a 120x120 frame drops from about 15 ms to a few ms, and at
     that resolution the decimated links look the same. Collision meshes are the
-    originals. The studio's viewer loads the original URDF.
+    originals. The studio's viewer decimates its own copy, keeping the colours
+    (studio.web.scene.panda_urdf).
     """
     original = Path(pybullet_data.getDataPath()) / "franka_panda" / "panda.urdf"
     if not simplified:
