@@ -304,6 +304,8 @@ def test_with_no_viewer_the_scene_sends_nothing_and_a_viewer_that_connects_sees_
     `--no-page` benchmark that made each inference 2-3x slower."""
     studio.runner.pause()
     assert _wait(lambda: not studio.server.get_clients(), 10)
+    skipped = studio.scene.skipped
+    assert _wait(lambda: studio.scene.skipped > skipped, 10)  # an update under way when the last client left is done
     n, skipped = studio.scene.updates, studio.scene.skipped
     assert _wait(lambda: studio.scene.skipped > skipped + 10, 20)
     assert studio.scene.updates == n, "scene updates were pushed with no viewer connected"
@@ -312,13 +314,15 @@ def test_with_no_viewer_the_scene_sends_nothing_and_a_viewer_that_connects_sees_
     original = robot.update_cfg
     robot.update_cfg = lambda cfg: (sent.append(cfg), original(cfg))
     try:
-        step = studio.state.loop.control_step
+        seq = studio.state.frame.seq
         studio.runner.single_step()  # moves the robot while nobody watches
-        assert _wait(lambda: studio.state.loop.control_step > step, 30)
+        assert _wait(lambda: studio.state.frame.seq > seq, 30)  # the step's frame is published
         q = studio.state.frame.sides[0].joints
         assert studio.scene.updates == n and not sent
         with viewer(studio.viser_port) as v:
-            assert _wait(lambda: studio.scene.updates > n + 5 and v.messages > 0, 20), "a connected viewer got no updates"
+            assert _wait(lambda: studio.scene.updates > n, 20), "no scene update with a viewer connected"
+            got = v.messages  # viser's stored scene has come; what follows are updates
+            assert _wait(lambda: v.messages > got, 20), "the connected viewer received no update"
             assert _wait(lambda: sent and np.abs(sent[-1][:7] - q[:7]).max() < 1e-5, 20), \
                 "the viewer was not brought to the robot's pose"
         assert _wait(lambda: not studio.server.get_clients(), 10)

@@ -13,10 +13,11 @@ def test_the_drawn_panda_is_decimated_but_keeps_its_shape_and_colours() -> None:
     assert sum(len(m.faces) for m in original.values()) > 100_000
     assert sum(len(m.faces) for m in drawn.values()) < 25_000  # ~1 frame/s against ~30 in headless Chromium
     for name, mesh in drawn.items():
-        assert len(mesh.faces) <= max(VIEW_TRIANGLES, len(original[name].faces))
+        assert len(mesh.faces) <= min(VIEW_TRIANGLES, len(original[name].faces))
         assert not hasattr(mesh.visual, "uv"), f"{name} still has a texture: software WebGL draws those slowly"
-        # the same shape: bounding boxes within 3 mm
+        # the same place and size: bounding boxes within 3 mm
         assert np.abs(mesh.bounds - original[name].bounds).max() < 3e-3, name
-    shade = {name: float(np.asarray(m.visual.vertex_colors)[:, :3].mean()) for name, m in drawn.items()}
-    # white links and dark joint rings, both kept (a texture lost to a single grey would fail this)
-    assert max(shade.values()) > 200 and min(shade.values()) < 60, shade
+    shade = {name: float(np.asarray(m.visual.vertex_colors)[:, :3].mean()) / 255 for name, m in drawn.items()}
+    # linear vertex colours: white links (0.9) and the dark joint rings, drawn before at about 0.06
+    # (texture grey 0.22 times the material's 0.25); the texture alone, or a single grey, fails this
+    assert max(shade.values()) > 0.75 and min(shade.values()) < 0.1, shade

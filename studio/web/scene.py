@@ -40,7 +40,7 @@ TABLE_COLOUR = (200, 175, 140)
 # Triangles of each visual mesh of the drawn Panda at most. Its meshes hold 103k triangles, 78k
 # of them in six, textured: in software WebGL (a laptop with no GPU driver, a remote desktop,
 # headless Chromium) a page with the two robots drew a frame every 3 s. Textures baked into vertex
-# colours gave 9 frames a second, and the meshes cut to this as well (20k triangles) 26-32.
+# colours gave 9 frames a second, and the meshes cut to this as well (20k triangles) 26-34.
 VIEW_TRIANGLES = 1000
 
 
@@ -48,48 +48,48 @@ def panda_urdf(triangles: int | None = VIEW_TRIANGLES) -> Any:
     """pybullet_data's Panda as a yourdfpy URDF, ``package://`` resolved against its folder, each
     visual mesh decimated to at most ``triangles`` (``None``: the original meshes)."""
     urdf = _load_panda_urdf()
-    if triangles is not None:
-        urdf.scene.geometry.update(_decimated_meshes(triangles))
+    if triangles is not None:  # copies: nothing a caller does to its URDF reaches the cache
+        urdf.scene.geometry.update({name: m.copy() for name, m in _decimated_meshes(triangles).items()})
     return urdf
 
 
 @functools.lru_cache(maxsize=2)
 def _decimated_meshes(triangles: int) -> dict[str, Any]:
-    """The Panda's visual meshes with their textures baked into vertex colours (glTF and three.js
-    take those as linear), duplicate vertices merged, and those over ``triangles`` reduced to it
-    (open3d's quadric decimation)."""
+    """The Panda's visual meshes with their textures and material colours baked into linear
+    vertex colours (as glTF and three.js take them), duplicate vertices merged, and those over
+    ``triangles`` reduced to it (open3d's quadric decimation)."""
     import open3d as o3d
     import trimesh
 
     out = {}
     for name, mesh in _load_panda_urdf().scene.geometry.items():
-        colours = np.asarray(_vertex_colours(mesh), np.float64)[:, :3] / 255.0
         o3 = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(mesh.vertices), o3d.utility.Vector3iVector(mesh.faces))
-        o3.vertex_colors = o3d.utility.Vector3dVector(colours)
+        o3.vertex_colors = o3d.utility.Vector3dVector(_linear_colours(mesh))
         o3 = o3.remove_duplicated_vertices()
         if len(mesh.faces) > triangles:
             o3 = o3.simplify_quadric_decimation(target_number_of_triangles=triangles)
         small = trimesh.Trimesh(np.asarray(o3.vertices), np.asarray(o3.triangles), process=False)
-        srgb = np.clip(np.asarray(o3.vertex_colors), 0.0, 1.0)
-        linear = np.where(srgb <= 0.04045, srgb / 12.92, ((srgb + 0.055) / 1.055) ** 2.4)  # glTF's vertex colours are linear
-        rgb = np.round(linear * 255.0).astype(np.uint8)
+        rgb = np.round(np.clip(np.asarray(o3.vertex_colors), 0.0, 1.0) * 255.0).astype(np.uint8)
         small.visual = trimesh.visual.ColorVisuals(small, vertex_colors=np.hstack([rgb, np.full((len(rgb), 1), 255, np.uint8)]))
         out[name] = small
     return out
 
 
-def _vertex_colours(mesh: Any) -> np.ndarray:
-    """RGBA per vertex as the original mesh is drawn: its texture at each vertex's texture
-    coordinate where it has one, else its material's (or its own) colour."""
+def _linear_colours(mesh: Any) -> np.ndarray:
+    """(n, 3) linear RGB per vertex, as three.js draws the mesh loaded from glTF: its texture at
+    each vertex's texture coordinate (sRGB, made linear) times its material's colour (glTF's
+    base colour factor, linear), or that colour alone, or its own vertex colours."""
     import trimesh
 
     visual = mesh.visual
     material = getattr(visual, "material", None)
-    if material is not None and getattr(material, "image", None) is not None and getattr(visual, "uv", None) is not None:
-        return trimesh.visual.color.uv_to_color(visual.uv, material.image)
-    if material is not None:
-        return np.tile(material.main_color, (len(mesh.vertices), 1))
-    return visual.vertex_colors
+    if material is None:
+        return np.asarray(visual.vertex_colors, np.float64)[:, :3] / 255.0
+    factor = np.asarray(material.main_color, np.float64)[:3] / 255.0
+    if getattr(material, "image", None) is None or getattr(visual, "uv", None) is None:
+        return np.tile(factor, (len(mesh.vertices), 1))
+    srgb = np.asarray(trimesh.visual.color.uv_to_color(visual.uv, material.image), np.float64)[:, :3] / 255.0
+    return np.where(srgb <= 0.04045, srgb / 12.92, ((srgb + 0.055) / 1.055) ** 2.4) * factor
 
 
 def _load_panda_urdf() -> Any:
@@ -328,6 +328,7 @@ class Scene:
         self.scrub: int | None = None  # a fixed denoising step to show (presenter mode)
         self.updates = 0  # frames pushed (the page counts what it receives; see the benchmark)
         self.skipped = 0  # update periods passed with no viewer connected
+        self._resume = False  # set while updates are skipped
         self.update_ms = 0.0  # moving average of the time one update takes
         self.animation_fraction = 0.7  # of the interval until the next inference
         self.mode = "Deploy"
@@ -431,9 +432,15 @@ class Scene:
     def update(self) -> None:
         """Push one scene update from the latest frame; nothing while no viewer is connected and
         nothing is recorded (a client that connects gets viser's stored scene, then the next update)."""
-        if self.recorder is None and not self.server.get_clients():
+        recorder = self.recorder  # read once: stop_recording runs on another thread
+        if recorder is None and not self.server.get_clients():
             self.skipped += 1
+            self._resume = True
             return
+        if self._resume:  # the first update after a gap: draw the latest pose at once, no glide from before it
+            self._resume = False
+            self._frame_seq = self._anim_frame = -1
+            self._cur_joints = None
         if self.mode == "Collect" and self.teleop_nodes is not None:
             self._update_teleop()
             self.updates += 1
@@ -455,8 +462,8 @@ class Scene:
             self._new_frame(frame, now)
         self._interpolate_robot(frame, now)
         self._animate(frame, now)
-        if self.recorder is not None:
-            self.recorder.insert_sleep(self.period)
+        if recorder is not None:
+            recorder.insert_sleep(self.period)
         self.updates += 1
 
     def _new_frame(self, frame: Frame, now: float) -> None:
