@@ -329,7 +329,7 @@ class Scene:
         self.updates = 0  # frames pushed (the page counts what it receives; see the benchmark)
         self.skipped = 0  # update periods passed with no viewer connected
         self._resume = False  # set while updates are skipped
-        self.update_ms = 0.0  # moving average of the time one update takes
+        self.update_ms = 0.0  # moving average of the time one pushed update takes
         self.animation_fraction = 0.7  # of the interval until the next inference
         self.mode = "Deploy"
         self.recorder: Any = None
@@ -381,15 +381,15 @@ class Scene:
     def _run(self) -> None:
         next_t = time.perf_counter()
         while not self._stop.is_set():
-            t0 = time.perf_counter()
+            t0, skipped = time.perf_counter(), self.skipped
             try:
                 self.update()
             except Exception:  # never let the view thread die in front of an audience
                 import traceback
 
                 traceback.print_exc()
-            spent = time.perf_counter() - t0
-            self.update_ms = 0.9 * self.update_ms + 0.1 * spent * 1000
+            if self.skipped == skipped:  # the average is of updates pushed, not of periods skipped
+                self.update_ms = 0.9 * self.update_ms + 0.1 * (time.perf_counter() - t0) * 1000
             next_t += self.period
             delay = next_t - time.perf_counter()
             if delay < 0.25 * self.period:  # behind: leave viser's sender room rather than starve it
