@@ -73,7 +73,11 @@ class RayEngine:
             "include_dashboard": False,
         }
         if self.address is None:
-            options.update(num_cpus=self.workers or os.cpu_count() or 1, object_store_memory=200 * 2**20)
+            # Ray starts its workers at nice 15, as if they shared the machine with more urgent
+            # work; here they are the command's work. Beside one busy process per core they
+            # starved: a three-scene evaluation that takes a minute had not ended after five.
+            options.update(num_cpus=self.workers or os.cpu_count() or 1, object_store_memory=200 * 2**20,
+                           _system_config={"worker_niceness": 0})
         # Ray prints the errors it hears from its nodes ("(raylet) A worker died ...") to
         # sys.stdout; while it runs, that is stderr, so stdout keeps one JSON document.
         self._stdout = contextlib.redirect_stdout(sys.stderr)

@@ -129,12 +129,13 @@ def test_ray_records_equal_a_sequential_run_with_a_killed_actors_scene_retried(c
     retries that scene, and the document still equals the sequential one, scene for scene."""
     proc = subprocess.Popen(_eval(*SCENES, "--checkpoint", checkpoint, "--engine", "ray", "--workers", "2"),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
-    killed = None
+    killed = niceness = None
     try:
         deadline = time.monotonic() + 240
         while killed is None and proc.poll() is None and time.monotonic() < deadline:
             victim = _running_scene(proc.pid)
             if victim is not None:
+                niceness = os.getpriority(os.PRIO_PROCESS, victim) - os.getpriority(os.PRIO_PROCESS, proc.pid)
                 os.kill(victim, signal.SIGKILL)  # a process this test started, by its id
                 killed = victim
             time.sleep(0.05)
@@ -143,6 +144,8 @@ def test_ray_records_equal_a_sequential_run_with_a_killed_actors_scene_retried(c
         if proc.poll() is None:
             proc.kill()
     assert killed is not None, "no actor was seen running a scene"
+    # Ray's default nice 15 starved the actors beside two busy processes (no end in 5 minutes).
+    assert niceness == 0, f"the scene actors ran at nice +{niceness} against the command"
     assert proc.returncode == 0, stderr[-2000:]
     assert _doc(stdout) == {k: v for k, v in sequential.items() if k != "ray_imported"}  # stdout: one JSON document, though Ray reported the death
     assert "3/3" in stderr  # one progress bar over the command's scenes, on stderr
