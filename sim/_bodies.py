@@ -21,6 +21,13 @@ def _quat_xyzw(matrix: np.ndarray) -> list[float]:
     return Rotation.from_matrix(matrix[:3, :3]).as_quat().tolist()
 
 
+def _matrix(quat_xyzw) -> np.ndarray:
+    """The rotation matrix of a unit quaternion pybullet returned. Keypoints are read at every
+    physics substep (brush's contact check); scipy's Rotation costs ~0.1 ms a call there, and
+    took a quarter of a brush episode's time."""
+    return np.asarray(p.getMatrixFromQuaternion(quat_xyzw)).reshape(3, 3)
+
+
 # pybullet's createCollisionShapeArray holds at most 16 children (MAX_COMPOUND_COLLISION_SHAPES);
 # larger compounds go through one OBJ file with a convex object per part, which pybullet
 # loads as a compound of convex hulls without that limit.
@@ -125,8 +132,7 @@ class SpawnedObject:
         pos, quat = p.getBasePositionAndOrientation(self.body_id, physicsClientId=client_id)
         if not self.com.any():  # the origin is the centre of mass (pour's spheres): no rotation to apply
             return np.asarray(pos, dtype=float), np.asarray(quat)
-        rot = Rotation.from_quat(quat)
-        return np.asarray(pos) - rot.apply(self.com), np.asarray(quat)
+        return np.asarray(pos) - _matrix(quat) @ self.com, np.asarray(quat)
 
     def set_pose(self, client_id: int, position, orientation_xyzw=(0, 0, 0, 1)) -> None:
         """Teleport the local frame's origin to ``position`` (velocities are zeroed)."""
@@ -161,15 +167,15 @@ class SpawnedObject:
         """:func:`keypoints` in the world frame, jointed parts where they are now."""
         geo = geometry(self.spec)
         origin, quat = self.pose(client_id)
-        rot = Rotation.from_quat(quat)
+        rot = _matrix(quat)
         out = {}
         for name, (link, pos) in geo.keypoints.items():
             if link is None:
-                out[name] = origin + rot.apply(pos)
+                out[name] = origin + rot @ np.asarray(pos, dtype=float)
             else:
                 state = p.getLinkState(self.body_id, self.joints[link], physicsClientId=client_id)
                 frame = np.asarray(state[4])  # link frame = the link's centre of mass here
-                out[name] = frame + Rotation.from_quat(state[5]).apply(pos - self.link_com[link])
+                out[name] = frame + _matrix(state[5]) @ (np.asarray(pos, dtype=float) - self.link_com[link])
         return out
 
 

@@ -61,8 +61,11 @@ class Brush(Task):
         self.contacts = []
 
     def on_substep(self, env) -> None:
+        contacts = p.getContactPoints(env.objects["brush"].body, env.objects["pan"].body, physicsClientId=env.cid)
+        if not contacts:
+            return
         floor = env.keypoint("pan", "inner_bottom")[2]
-        for c in p.getContactPoints(env.objects["brush"].body, env.objects["pan"].body, physicsClientId=env.cid):
+        for c in contacts:
             if c[6][2] < floor + 0.01:  # on the pan's floor, not its wall or rim
                 self.contacts.append(c[6][:2])
 
