@@ -746,6 +746,20 @@ def bench_before_after_table(name: str) -> str:
     return "\n".join(out)
 
 
+def bench_eval_table(name: str) -> str:
+    """Wall time of one `eval` command from a checkout of two commits, each run in the order listed."""
+    doc = load(name)
+    if not doc:
+        return f"Not run (`docs/results/{name}.json`)."
+    out = ["| run | commit | eval seconds | steps per scene (none, clean) |", "|---|---|---|---|"]
+    for i, r in enumerate(doc["runs"], 1):
+        commit = doc["before"] if r["which"] == "old" else doc["after"]
+        out.append(f"| {i} | {commit} | {r['seconds']} | {', '.join(f'{a}/{b}' for a, b in r['steps'])} |")
+    s = doc["summary"]
+    out.append(f"\nMedians: {s['seconds_before']} s before, {s['seconds_after']} s after ({s['ratio']}x).")
+    return "\n".join(out)
+
+
 def project_ablation_table() -> str:
     """Variants of the project mode as sides of one batch (experiments/project_ablation.py)."""
     out: list[str] = []
@@ -810,6 +824,7 @@ SECTIONS = {
     "project_hover": project_hover_table,
     "bench_no_viewer": lambda: bench_before_after_table("bench_studio_no_viewer"),
     "bench_page_meshes": lambda: bench_before_after_table("bench_studio_page_meshes"),
+    "bench_eval_bodies": lambda: bench_eval_table("bench_eval_bodies"),
 }
 
 
