@@ -74,3 +74,15 @@ def test_every_command_has_help(capsys, monkeypatch):
     for cmd in (("sim", "info"), ("sim", "scene"), ("sim", "expert"), ("bench", "sim")):
         ran = run_here(capsys, monkeypatch, *cmd, "--help")
         assert ran.returncode == 0 and "usage: lan-o3dp" in ran.stdout, ran
+
+
+def test_the_help_loads_no_workcell_and_no_policy():
+    """Building the parser imported the workcell (open3d, trimesh): `lan-o3dp --help`, and the
+    start of every command, took about 5 s. A command loads what it runs."""
+    code = ("import sys; from studio.cli import build_parser; build_parser().format_help(); "
+            "print(sorted(m for m in ('sim.env', 'open3d', 'trimesh', 'torch', 'policy') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]", f"the parser imported {out.stdout.strip()}"
+    out = run("sim", "info", "--json")  # and a command still finds its parts
+    assert out.returncode == 0 and json.loads(out.stdout)["tasks"], out.stderr
