@@ -66,7 +66,8 @@ def one_torch_thread():
 # run does not end with one worker busy on a late long file while the other waits (xdist's own
 # order, by number of tests, started the browser files last).
 BROWSER_FILES = ("test_studio_browser.py", "test_collect_browser.py", "test_teleop_browser.py", "test_teleop_panel.py")
-LONG_FIRST = ("browser", "test_shipped_checkpoints.py", "test_demos_commands.py", "test_sim.py", "test_eval_cli.py")
+LONG_FIRST = ("browser", "test_shipped_checkpoints.py", "test_shipped_avoidance.py", "test_demos_commands.py",
+              "test_sim.py", "test_eval_cli.py")
 
 
 def _unit(path_name: str) -> str:
