@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING
 
 # Names load on first use: the command line builds its parser from sim.camera's views and the
 # task names, and importing the workcell (open3d, trimesh) for that made `lan-o3dp --help` take
-# about 5 s.
+# 4.3 s instead of 0.5 s.
 _WHERE = {
     "sim.camera": ("VIEWS", "Camera", "Intrinsics", "make_camera"),
     "sim.env": ("Env", "ObstacleRequest", "Perturbation"),

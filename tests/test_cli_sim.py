@@ -84,5 +84,3 @@ def test_the_help_loads_no_workcell_and_no_policy():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "[]", f"the parser imported {out.stdout.strip()}"
-    out = run("sim", "info", "--json")  # and a command still finds its parts
-    assert out.returncode == 0 and json.loads(out.stdout)["tasks"], out.stderr

@@ -135,9 +135,13 @@ def test_ray_records_equal_a_sequential_run_with_a_killed_actors_scene_retried(c
         while killed is None and proc.poll() is None and time.monotonic() < deadline:
             victim = _running_scene(proc.pid)
             if victim is not None:
-                niceness = os.getpriority(os.PRIO_PROCESS, victim) - os.getpriority(os.PRIO_PROCESS, proc.pid)
-                os.kill(victim, signal.SIGKILL)  # a process this test started, by its id
-                killed = victim
+                try:
+                    niceness = os.getpriority(os.PRIO_PROCESS, victim) - os.getpriority(os.PRIO_PROCESS, proc.pid)
+                    os.kill(victim, signal.SIGKILL)  # a process this test started, by its id
+                except ProcessLookupError:  # it ended between the look and the kill: find the next
+                    pass
+                else:
+                    killed = victim
             time.sleep(0.05)
         stdout, stderr = proc.communicate(timeout=300)
     finally:
