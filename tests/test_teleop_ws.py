@@ -102,9 +102,11 @@ def test_twist_moves_the_arm_and_the_watchdog_stops_it(rig):
         settled = np.array(latest_state(ws, wait=0.6)["ee_position"])
         later = np.array(latest_state(ws, wait=0.8)["ee_position"])
     moved = settled - start
-    # The last twist holds until the watchdog trips (70 ms, slowing over its ramp).
+    # The last twist holds until the watchdog trips (70 ms, slowing over its ramp): at most the
+    # speed limit for the stream and the coast. Less on a loaded machine, where a send that lags
+    # 70 ms trips the watchdog mid-stream (0.229 of 0.307 m in a full suite run).
     expected = controller.limits.max_linear * (seconds + controller.limits.coast_s() / 2)
-    assert moved[1] == pytest.approx(expected, rel=0.2), f"moved {moved}, expected {expected:.3f} m along +y"
+    assert 0.5 * expected < moved[1] < 1.2 * expected, f"moved {moved}, expected at most {expected:.3f} m along +y"
     assert abs(moved[0]) < 0.03 and abs(moved[2]) < 0.03, f"moved off-axis: {moved}"
     # The stream stopped: within the watchdog (70 ms) and the arm's lag it halts, then stays.
     assert np.linalg.norm(settled - at_stop) < 0.10
