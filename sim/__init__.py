@@ -42,8 +42,4 @@ def __dir__() -> list[str]:
     return sorted(set(globals()) | set(_MODULE_OF))
 
 
-__all__ = [
-    "ACTION_DIM", "COLLISION_PARTS", "STATE_DIM", "VIEWS", "Camera", "Env", "EpisodeResult", "Intrinsics",
-    "Observation", "ObstacleRequest", "Perturbation", "RobotState", "StepInfo",
-    "WaypointFollower", "expert_policy", "idle_policy", "make_camera", "random_policy", "make_task", "run_episode", "task_class", "task_names",
-]
+__all__ = sorted(_MODULE_OF)
