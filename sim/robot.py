@@ -45,6 +45,25 @@ WORKSPACE_HIGH = np.array([0.85, 0.55, 0.75])
 VISUAL_TRIANGLES = 2500  # per link mesh of the rendering copy
 
 
+def decimate_mesh(vertices: np.ndarray, faces: np.ndarray, triangles: int, *, colours: np.ndarray | None = None,
+                  merge: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """``(vertices, faces, colours)`` of a mesh cut to at most ``triangles`` by open3d's quadric
+    decimation (a mesh already that small is kept). ``colours``: ``(n, 3)`` per vertex in 0..1,
+    carried through (None stays None); ``merge``: duplicate vertices merged first (meshes
+    split at texture seams)."""
+    import open3d as o3d
+
+    o3 = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(vertices), o3d.utility.Vector3iVector(faces))
+    if colours is not None:
+        o3.vertex_colors = o3d.utility.Vector3dVector(colours)
+    if merge:
+        o3 = o3.remove_duplicated_vertices()
+    if len(o3.triangles) > triangles:
+        o3 = o3.simplify_quadric_decimation(target_number_of_triangles=triangles)
+    out_colours = np.asarray(o3.vertex_colors) if colours is not None else None
+    return np.asarray(o3.vertices), np.asarray(o3.triangles), out_colours
+
+
 def panda_urdf(*, simplified: bool = True) -> str:
     """Path of the Panda URDF pybullet loads.
 
@@ -64,7 +83,6 @@ def panda_urdf(*, simplified: bool = True) -> str:
     urdf = out / "panda.urdf"
     if urdf.exists():
         return str(urdf)
-    import open3d as o3d
     import trimesh
 
     tmp = out.with_name(out.name + f".tmp{os.getpid()}")
@@ -75,9 +93,8 @@ def panda_urdf(*, simplified: bool = True) -> str:
     def visual(match: re.Match) -> str:
         name = match.group(1)
         mesh = trimesh.load(src / "visual" / name, force="mesh")
-        o3 = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(mesh.vertices), o3d.utility.Vector3iVector(mesh.faces))
-        o3 = o3.simplify_quadric_decimation(target_number_of_triangles=VISUAL_TRIANGLES)
-        trimesh.Trimesh(np.asarray(o3.vertices), np.asarray(o3.triangles)).export(tmp / "visual" / name)
+        vertices, faces, _ = decimate_mesh(mesh.vertices, mesh.faces, VISUAL_TRIANGLES)
+        trimesh.Trimesh(vertices, faces).export(tmp / "visual" / name)
         return f'filename="{out / "visual" / name}"'
 
     text = re.sub(r'filename="package://meshes/visual/([^"]+)"', visual, text)

@@ -58,18 +58,16 @@ def _decimated_meshes(triangles: int) -> dict[str, Any]:
     """The Panda's visual meshes with their textures and material colours baked into linear
     vertex colours (as glTF and three.js take them), duplicate vertices merged, and those over
     ``triangles`` reduced to it (open3d's quadric decimation)."""
-    import open3d as o3d
     import trimesh
+
+    from sim.robot import decimate_mesh
 
     out = {}
     for name, mesh in _load_panda_urdf().scene.geometry.items():
-        o3 = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(mesh.vertices), o3d.utility.Vector3iVector(mesh.faces))
-        o3.vertex_colors = o3d.utility.Vector3dVector(_linear_colours(mesh))
-        o3 = o3.remove_duplicated_vertices()
-        if len(mesh.faces) > triangles:
-            o3 = o3.simplify_quadric_decimation(target_number_of_triangles=triangles)
-        small = trimesh.Trimesh(np.asarray(o3.vertices), np.asarray(o3.triangles), process=False)
-        rgb = np.round(np.clip(np.asarray(o3.vertex_colors), 0.0, 1.0) * 255.0).astype(np.uint8)
+        vertices, faces, colours = decimate_mesh(mesh.vertices, mesh.faces, triangles, colours=_linear_colours(mesh),
+                                                 merge=True)
+        small = trimesh.Trimesh(vertices, faces, process=False)
+        rgb = np.round(np.clip(colours, 0.0, 1.0) * 255.0).astype(np.uint8)
         small.visual = trimesh.visual.ColorVisuals(small, vertex_colors=np.hstack([rgb, np.full((len(rgb), 1), 255, np.uint8)]))
         out[name] = small
     return out
