@@ -71,6 +71,7 @@ LONG_FIRST = ("browser", "test_shipped_checkpoints.py", "test_shipped_avoidance.
 
 
 def _unit(path_name: str) -> str:
+    """The scheduling unit of a test file: its own name, or "browser" for the browser files."""
     return "browser" if path_name in BROWSER_FILES else path_name
 
 
@@ -90,6 +91,7 @@ def pytest_xdist_make_scheduler(config, log):
     class BrowsersTogether(LoadFileScheduling):
         def _split_scope(self, nodeid: str) -> str:
             path = nodeid.split("::", 1)[0]
-            return "browser" if path.rsplit("/", 1)[-1] in BROWSER_FILES else path
+            unit = _unit(path.rsplit("/", 1)[-1])
+            return unit if unit == "browser" else path  # xdist's unit is the path: keep it for the others
 
     return BrowsersTogether(config, log)
