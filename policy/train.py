@@ -281,8 +281,33 @@ def train(
         out = save_checkpoint(ema.model, out, fp16=fp16_weights, extra={"training": summary})
     if acc is not None:
         acc.wait_for_everyone()  # the checkpoint is complete when any process returns
-        acc.end_training()
+        _end_training(acc, TEARDOWN_SECONDS)
     return out
+
+
+# How long the process group's teardown may take before a process goes on without it.
+TEARDOWN_SECONDS = 60.0
+
+
+def _end_training(acc: Any, seconds: float) -> bool:
+    """``acc.end_training()`` (the process group destroyed), given ``seconds``: True when it ended.
+
+    PyTorch's ``destroy_process_group`` now and then never returns although every process reached
+    it (pytorch/pytorch#75097, open); once a two-process run here printed its report and one
+    process stayed. The run is complete by then (the barrier passed after the checkpoint), so a
+    teardown that hangs is left behind with a warning, and the command ends its process without
+    the interpreter's own teardown (:func:`studio.cli.train`)."""
+    import sys
+    import threading
+
+    thread = threading.Thread(target=acc.end_training, name="end-training", daemon=True)
+    thread.start()
+    thread.join(seconds)
+    if thread.is_alive():
+        print(f"warning: the process group's teardown did not end in {seconds:.0f} s (pytorch/pytorch#75097); "
+              "the run is complete and this process leaves it behind", file=sys.stderr, flush=True)
+        return False
+    return True
 
 
 def _summary(log: list[dict[str, Any]], epochs: int, batch_size: int, seed: int, lr: float,

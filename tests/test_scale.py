@@ -15,6 +15,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -215,3 +216,27 @@ def test_one_process_training_does_not_import_accelerate(tmp_path, monkeypatch):
     assert "accelerate" not in sys.modules
     assert not (tmp_path / "shares.json").exists()
     assert json.loads((tmp_path / "checkpoint" / "config.json").read_text())["extra"]["training"]["processes"] == 1
+
+
+def test_a_process_group_teardown_that_hangs_is_left_behind_with_a_warning(capsys):
+    from policy.train import _end_training
+
+    class Acc:  # end_training as destroy_process_group sometimes behaves (pytorch/pytorch#75097)
+        def __init__(self, hangs: bool) -> None:
+            self.release, self.hangs, self.ended = threading.Event(), hangs, False
+
+        def end_training(self) -> None:
+            if self.hangs:
+                self.release.wait()
+            self.ended = True
+
+    quick = Acc(hangs=False)
+    assert _end_training(quick, 5.0) and quick.ended
+    assert capsys.readouterr().err == ""
+    stuck = Acc(hangs=True)
+    t0 = time.monotonic()
+    assert not _end_training(stuck, 0.3)
+    assert time.monotonic() - t0 < 5.0 and not stuck.ended
+    err = capsys.readouterr().err
+    assert "teardown did not end in 0 s" in err and "the run is complete" in err
+    stuck.release.set()

@@ -128,6 +128,7 @@ def _train(args: argparse.Namespace) -> int:
             shutil.rmtree(run_dir, ignore_errors=True)  # leave no half-made run folder behind
         raise CliError(str(exc)) from None
     if not main:
+        _leave_if_several_processes()
         return 0  # the main process reports the run
     log = [json.loads(line) for line in (run_dir / "log.jsonl").read_text().splitlines() if line]
     doc = {
@@ -143,7 +144,25 @@ def _train(args: argparse.Namespace) -> int:
     }
     emit(args, doc, f"trained {args.task} on {len(episodes)} episodes ({doc['steps']} steps), "
                     f"final loss {doc['final_loss']:.4f}; checkpoint: {checkpoint}")
+    _leave_if_several_processes()
     return 0
+
+
+def _leave_if_several_processes() -> None:
+    """Under DDP, end this process here, without the interpreter's teardown: once, in the suite,
+    a two-process run printed its report and one process never ended. The process group's own
+    teardown may have been left behind hanging (:func:`policy.train`, pytorch/pytorch#75097),
+    and the interpreter's would wait on it. The run is written and the report printed by now;
+    the exit status is 0. One process returns as usual."""
+    import os
+    import sys
+
+    from policy.train import process_rank
+
+    if process_rank()[1] > 1:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(0)
 
 
 def register(commands: argparse._SubParsersAction, bench: argparse._SubParsersAction) -> None:
