@@ -21,3 +21,18 @@ def test_the_drawn_panda_is_decimated_but_keeps_its_shape_and_colours() -> None:
     # linear vertex colours: white links (0.9) and the dark joint rings, drawn before at about 0.06
     # (texture grey 0.22 times the material's 0.25); the texture alone, or a single grey, fails this
     assert max(shade.values()) > 0.75 and min(shade.values()) < 0.1, shade
+
+
+def test_every_environment_map_the_studio_offers_is_one_viser_draws() -> None:
+    """`--environment-map` (default none: software WebGL draws about 5x the frames without one)
+    offers viser's own names, so a choice never fails inside viser at start."""
+    import typing
+
+    import viser
+
+    from studio.cli.studio import ENVIRONMENT_MAPS, _environment_map
+
+    hint = typing.get_type_hints(viser.SceneApi.configure_environment_map)["hdri"]
+    names = {a for arg in typing.get_args(hint) for a in (typing.get_args(arg) or (arg,)) if isinstance(a, str)}
+    assert set(ENVIRONMENT_MAPS) - {"none"} == names
+    assert _environment_map("none") is None and _environment_map("studio") == "studio"

@@ -38,7 +38,8 @@ def _studio(args: argparse.Namespace) -> int:
     if weak:
         raise CliError(weak)
     studio = Studio(args.task, host=args.host, port=args.port, api_port=args.api_port, token=token, data=args.data,
-                    backend=args.backend, side_processes=side_processes(args.side_processes))
+                    backend=args.backend, side_processes=side_processes(args.side_processes),
+                    environment_map=_environment_map(args.environment_map))
     print(studio.banner(), flush=True)
     studio.serve_forever()
     return 0
@@ -144,7 +145,8 @@ def _bench(args: argparse.Namespace) -> int:
     if args.seconds <= 0:
         raise CliError(f"--seconds must be positive, got {args.seconds}")
     studio = Studio(args.task, port=free_port(), api_port=free_port(), teleop=False, scene_hz=args.scene_hz, quiet=True,
-                    backend=args.backend, side_processes=side_processes(args.side_processes))
+                    backend=args.backend, side_processes=side_processes(args.side_processes),
+                    environment_map=_environment_map(args.environment_map))
     try:
         studio.start_background()
         result = measure_page_updates(studio.viewer_url if args.page else None, studio, args.seconds,
@@ -155,7 +157,7 @@ def _bench(args: argparse.Namespace) -> int:
             "policy": studio.state.source.label, "guidance": studio.state.guidance.to_dict(),
             "sides": 2, "denoising_animation": True, "machine": f"{platform.machine()}, {os.cpu_count()} CPUs",
             "runner_real_time_factor": round(studio.runner.real_time_factor, 3), "backend": studio.state.loop.backend,
-            "side_processes": studio.state.side_processes,
+            "side_processes": studio.state.side_processes, "environment_map": args.environment_map,
             "server_scene_hz_setting": args.scene_hz, "server_update_ms": round(studio.scene.update_ms, 2),
         })
     finally:
@@ -169,6 +171,22 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+# viser's image-based lighting maps; "none" (the default) lights the scene with its lights alone
+ENVIRONMENT_MAPS = ("none", "apartment", "city", "dawn", "forest", "lobby", "night", "park", "studio", "sunset",
+                    "warehouse")
+
+
+def _environment_map(name: str) -> str | None:
+    return None if name == "none" else name
+
+
+def add_environment_map_flag(parser: Any) -> None:
+    parser.add_argument("--environment-map", choices=ENVIRONMENT_MAPS, default="none",
+                        help="image-based lighting in the page (default none: in software WebGL, a laptop with no GPU "
+                             "driver or a remote desktop, the page draws about 5x the frames without it; viser's own "
+                             "default is warehouse)")
+
+
 def register(commands: Any, bench: Any) -> None:
     """Add ``studio`` and ``bench studio``."""
     p = commands.add_parser("studio", help="start the browser studio (viser scene + HTTP API)")
@@ -180,6 +198,7 @@ def register(commands: Any, bench: Any) -> None:
                                                 "$LAN_O3DP_DATA, else ~/.local/share/lan-o3dp; never the current folder)")
     add_backend_flag(p)
     add_side_processes_flag(p)
+    add_environment_map_flag(p)
     p.set_defaults(handler=_studio)
 
     b = bench.add_parser("studio", help="scene updates per second received by a headless Chromium page")
@@ -190,6 +209,7 @@ def register(commands: Any, bench: Any) -> None:
     b.add_argument("--height", type=int, default=800, help="browser viewport height (px)")
     add_backend_flag(b)
     add_side_processes_flag(b)
+    add_environment_map_flag(b)
     b.add_argument("--no-page", dest="page", action="store_false",
                    help="measure the loop with no browser page open (what the studio does with its cores to itself)")
     add_json_flag(b)

@@ -118,6 +118,7 @@ class Studio:
         quiet: bool = False,
         backend: str = "auto",
         side_processes: bool = False,
+        environment_map: str | None = None,
     ) -> None:
         import viser
 
@@ -146,7 +147,8 @@ class Studio:
         self.teleop = self._make_teleop(task) if teleop else None
         if self.teleop is not None:  # its loop steps only while someone collects
             self.teleop.wanted = lambda: self.state.mode == "Collect"
-        self.scene = Scene(self.server, self.state, self.runner, hz=scene_hz, teleop=self.teleop)
+        self.scene = Scene(self.server, self.state, self.runner, hz=scene_hz, teleop=self.teleop,
+                           environment_map=environment_map)
         self.panels = Panels(self.server, self)
         self.api = create_api(self)
         if self.teleop is not None:

@@ -315,7 +315,8 @@ class _SideNodes:
 class Scene:
     """Keeps the viser scene in step with the studio's state, at ``hz`` updates per second."""
 
-    def __init__(self, server: Any, state: StudioState, runner: Any, *, hz: float = 30.0, teleop: Any = None) -> None:
+    def __init__(self, server: Any, state: StudioState, runner: Any, *, hz: float = 30.0, teleop: Any = None,
+                 environment_map: str | None = None) -> None:
         if not 1 <= hz <= 60:
             raise ValueError(f"scene rate must be within 1..60 Hz (viser sends in 60 Hz windows), got {hz=}")
         self.server, self.state, self.runner, self.teleop = server, state, runner, teleop
@@ -333,6 +334,9 @@ class Scene:
         self.recorder: Any = None
         server.scene.set_up_direction("+z")
         server.scene.configure_default_lights(enabled=True, cast_shadow=False)  # shadows cost a lot in software WebGL
+        # No image-based lighting unless asked for: in software WebGL the running studio's page drew
+        # 0.5-0.8 frames a second with viser's default map and 3.5-3.9 without (docs/results.md section 7).
+        server.scene.configure_environment_map(hdri=environment_map)
         urdf = panda_urdf()
         self.sides = [_SideNodes(server, i, urdf) for i in range(len(SIDE_LABELS))]
         self.teleop_nodes: _SideNodes | None = None
