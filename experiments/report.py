@@ -746,6 +746,22 @@ def bench_before_after_table(name: str) -> str:
     return "\n".join(out)
 
 
+def page_frames_table(name: str = "page_frames") -> str:
+    """Where the page's frame time goes in software WebGL (experiments/page_frames.py)."""
+    doc = load(name)
+    if not doc:
+        return f"Not run (`docs/results/{name}.json`)."
+    out = [f"`python experiments/page_frames.py --json docs/results/{name}.json`, {doc['date']}, headless Chromium at "
+           f"{doc['viewport']['width']}x{doc['viewport']['height']}, viser's environment map on (its default, and the "
+           "studio's then):\n",
+           "| case | frames the page drew a second | viser messages it got a second | control steps a second |",
+           "|---|---|---|---|"]
+    for r in doc["rows"]:
+        steps = r.get("control_steps_per_s")
+        out.append(f"| {r['case']} | {r['frames_per_s']} | {r['messages_per_s']} | {'-' if steps is None else steps} |")
+    return "\n".join(out)
+
+
 def bench_eval_table(name: str) -> str:
     """Wall time of one `eval` command from a checkout of two commits, each run in the order listed."""
     doc = load(name)
@@ -825,6 +841,8 @@ SECTIONS = {
     "bench_no_viewer": lambda: bench_before_after_table("bench_studio_no_viewer"),
     "bench_page_meshes": lambda: bench_before_after_table("bench_studio_page_meshes"),
     "bench_eval_bodies": lambda: bench_eval_table("bench_eval_bodies"),
+    "page_frames": page_frames_table,
+    "bench_environment_map": lambda: bench_before_after_table("bench_studio_environment_map"),
 }
 
 
