@@ -300,13 +300,23 @@ def _end_training(acc: Any, seconds: float) -> bool:
     import sys
     import threading
 
-    thread = threading.Thread(target=acc.end_training, name="end-training", daemon=True)
+    failed: list[BaseException] = []
+
+    def end() -> None:
+        try:
+            acc.end_training()
+        except BaseException as exc:  # raised in the caller, as without the thread
+            failed.append(exc)
+
+    thread = threading.Thread(target=end, name="end-training", daemon=True)
     thread.start()
     thread.join(seconds)
     if thread.is_alive():
-        print(f"warning: the process group's teardown did not end in {seconds:.0f} s (pytorch/pytorch#75097); "
+        print(f"warning: the process group's teardown did not end in {seconds:g} s (pytorch/pytorch#75097); "
               "the run is complete and this process leaves it behind", file=sys.stderr, flush=True)
         return False
+    if failed:
+        raise failed[0]
     return True
 
 

@@ -222,12 +222,14 @@ def test_a_process_group_teardown_that_hangs_is_left_behind_with_a_warning(capsy
     from policy.train import _end_training
 
     class Acc:  # end_training as destroy_process_group sometimes behaves (pytorch/pytorch#75097)
-        def __init__(self, hangs: bool) -> None:
-            self.release, self.hangs, self.ended = threading.Event(), hangs, False
+        def __init__(self, hangs: bool, fails: bool = False) -> None:
+            self.release, self.hangs, self.fails, self.ended = threading.Event(), hangs, fails, False
 
         def end_training(self) -> None:
             if self.hangs:
                 self.release.wait()
+            if self.fails:
+                raise RuntimeError("the store is gone")
             self.ended = True
 
     quick = Acc(hangs=False)
@@ -238,5 +240,7 @@ def test_a_process_group_teardown_that_hangs_is_left_behind_with_a_warning(capsy
     assert not _end_training(stuck, 0.3)
     assert time.monotonic() - t0 < 5.0 and not stuck.ended
     err = capsys.readouterr().err
-    assert "teardown did not end in 0 s" in err and "the run is complete" in err
+    assert "teardown did not end in 0.3 s" in err and "the run is complete" in err
     stuck.release.set()
+    with pytest.raises(RuntimeError, match="the store is gone"):  # an error in the teardown still reaches the caller
+        _end_training(Acc(hangs=False, fails=True), 5.0)
