@@ -11,7 +11,8 @@ Two parts, each in headless Chromium at 1280x800 on this machine:
 2. A bare viser page with two tables and two moving Pandas (the studio's decimated ones,
    updated at 30 Hz) and its variants: nothing moving, twenty moving boxes instead of the
    robots, the robot meshes cut to 200 triangles, a fixed pixel ratio of 1 or 0.25 (viser
-   otherwise lowers it itself when frames are slow), no environment map.
+   otherwise lowers it itself when frames are slow), no environment map. ``--environment-map``
+   (default city) is the map of every case but that one.
 
 Not a test and not a benchmark of the product: it says where the page's frame time goes.
 """
@@ -73,12 +74,13 @@ def _turn_off(studio: Any, what: str) -> None:
         raise ValueError(f"unknown update kind {what!r}; one of {', '.join(ORDER)}")
 
 
-def studio_cases(order: tuple[str, ...], seconds: float) -> list[dict[str, Any]]:
+def studio_cases(order: tuple[str, ...], seconds: float, environment_map: str | None) -> list[dict[str, Any]]:
     from playwright.sync_api import sync_playwright
 
     from studio.web.app import Studio, free_port
 
-    studio = Studio("pour", port=free_port(), api_port=free_port(), token="page-frames", teleop=False, shipped=True)
+    studio = Studio("pour", port=free_port(), api_port=free_port(), token="page-frames", teleop=False, shipped=True,
+                    environment_map=environment_map)
     studio.start_background()
     rows = []
     try:
@@ -108,7 +110,7 @@ def studio_cases(order: tuple[str, ...], seconds: float) -> list[dict[str, Any]]
     return rows
 
 
-def bare_case(variant: tuple[str, ...], seconds: float, port: int = 8766) -> dict[str, Any]:
+def bare_case(variant: tuple[str, ...], seconds: float, environment_map: str | None, port: int = 8766) -> dict[str, Any]:
     import viser
     from playwright.sync_api import sync_playwright
     from viser.extras import ViserUrdf
@@ -118,8 +120,7 @@ def bare_case(variant: tuple[str, ...], seconds: float, port: int = 8766) -> dic
     server = viser.ViserServer(port=port, verbose=False)
     server.scene.set_up_direction("+z")
     server.scene.configure_default_lights(enabled=True, cast_shadow=False)  # as the studio
-    if "noenv" in variant:
-        server.scene.configure_environment_map(hdri=None)
+    server.scene.configure_environment_map(hdri=None if "noenv" in variant else environment_map)
     movers: list[Callable[[float], None]] = []
     for i in range(2):
         server.scene.add_frame(f"/s{i}", show_axes=False, position=(0.0, 1.5 * i, 0.0))
@@ -181,17 +182,21 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=12.0, help="measuring window of each case")
     ap.add_argument("--order", default=",".join(ORDER), help="update kinds to turn off, in order")
     ap.add_argument("--no-studio", action="store_true", help="the bare-page cases only")
-    ap.add_argument("--bare", help="bare-page variants to run, ';'-separated, words ','-separated")
+    ap.add_argument("--environment-map", default="city",
+                    help="viser's map for the studio and the bare pages (default city, what viser's page draws when "
+                         "it is given none, as the studio did before it chose none; 'none' for no map)")
     ap.add_argument("--bare", help="bare-page variants to run, ';'-separated, words ','-separated")
     args = ap.parse_args()
-    rows = [] if args.no_studio else studio_cases(tuple(args.order.split(",")), args.seconds)
+    env = None if args.environment_map == "none" else args.environment_map
+    rows = [] if args.no_studio else studio_cases(tuple(args.order.split(",")), args.seconds, env)
     for row in rows:
         print(json.dumps(row), flush=True)
     variants = BARE if args.bare is None else [tuple(w for w in v.split(",") if w) for v in args.bare.split(";")]
     for variant in variants:
-        rows.append(bare_case(variant, args.seconds * 2 / 3))
+        rows.append(bare_case(variant, args.seconds * 2 / 3, env))
         print(json.dumps(rows[-1]), flush=True)
-    doc = {"date": time.strftime("%Y-%m-%d %H:%M"), "viewport": VIEWPORT, "rows": rows}
+    doc = {"date": time.strftime("%Y-%m-%d %H:%M"), "viewport": VIEWPORT, "environment_map": args.environment_map,
+           "rows": rows}
     if args.json:
         args.json.write_text(json.dumps(doc, indent=1) + "\n")
 

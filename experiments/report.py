@@ -752,8 +752,7 @@ def page_frames_table(name: str = "page_frames") -> str:
     if not doc:
         return f"Not run (`docs/results/{name}.json`)."
     out = [f"`python experiments/page_frames.py --json docs/results/{name}.json`, {doc['date']}, headless Chromium at "
-           f"{doc['viewport']['width']}x{doc['viewport']['height']}, viser's environment map on (its default, and the "
-           "studio's then):\n",
+           f"{doc['viewport']['width']}x{doc['viewport']['height']}, environment map: {doc['environment_map']}:\n",
            "| case | frames the page drew a second | viser messages it got a second | control steps a second |",
            "|---|---|---|---|"]
     for r in doc["rows"]:
