@@ -24,7 +24,7 @@ def test_the_drawn_panda_is_decimated_but_keeps_its_shape_and_colours() -> None:
 
 
 def test_every_environment_map_the_studio_offers_is_one_viser_draws() -> None:
-    """`--environment-map` (default none: software WebGL draws about 5x the frames without one)
+    """`--environment-map` (default none: software WebGL draws about 4x the frames without one)
     offers viser's own names, so a choice never fails inside viser at start."""
     import typing
 

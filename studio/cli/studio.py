@@ -183,8 +183,8 @@ def _environment_map(name: str) -> str | None:
 def add_environment_map_flag(parser: Any) -> None:
     parser.add_argument("--environment-map", choices=ENVIRONMENT_MAPS, default="none",
                         help="image-based lighting in the page (default none: in software WebGL, a laptop with no GPU "
-                             "driver or a remote desktop, the page draws about 5x the frames without it; viser's own "
-                             "default is warehouse)")
+                             "driver or a remote desktop, the running page draws about 4x the frames without one; city "
+                             "is the map the page drew before this option)")
 
 
 def register(commands: Any, bench: Any) -> None:
