@@ -761,6 +761,50 @@ def page_frames_table(name: str = "page_frames") -> str:
     return "\n".join(out)
 
 
+def hold_height_table() -> str:
+    """How high the carried bowl travels on pour and what pushes the pan, by side and phase
+    (experiments/hold_height.py)."""
+    docs = [d for d in (load(f"hold_height_pour_{o}") for o in ("bottle", "phone")) if d]
+    if not docs:
+        return "Not run (`docs/results/hold_height_pour_<obstacle>.json`)."
+    cm = lambda v: "-" if v is None else f"{100 * v:.1f}"  # noqa: E731
+    names = {"none": "unguided", "project": "project", "expert": "scripted expert, no obstacle"}
+    out = [f"`{d['command']}` (the first {len(d['seeds'])} listed blocked-path scenes, seeds "
+           f"{d['seeds'][0]}-{d['seeds'][-1]}, {d['seconds']:.0f} s)" for d in docs]
+    out = [";\n".join(out) + ". Heights in cm, medians over the episodes of each episode's median:\n",
+           "| obstacle | side | phase | episodes in it | bowl over its rest | hand over the bowl's rest | "
+           "bowl below the hand | bowl to pan | sampled plan - hand | correction |",
+           "|---|---|---|---|---|---|---|---|---|---|"]
+    for d in docs:
+        for r in d["summary"]:
+            for phase in ("transfer", "arrival", "pouring"):
+                f = r.get(phase)
+                if f is None:
+                    continue
+                out.append(f"| {d['obstacle']} | {names.get(r['mode'], r['mode'])} | {phase} | {f['episodes']} | "
+                           f"{cm(f['bowl'])} | {cm(f['hand'])} | {cm(f['grip'])} | {cm(f.get('to_pan'))} | {cm(f['plan_vs_hand'])} | "
+                           f"{cm(f['correction'])} |")
+    out += ["\nWhat moves the pan: the pan first 1 cm from where it stood (the phase then, and what touched it in"
+            " the three control steps before), and the control steps in which each kind of body touched it, summed"
+            " over the episodes:\n",
+            "| obstacle | side | success | pan pushed over 3 cm | pan pushed 1 cm | of those, failed | phase of the push "
+            "| what touched it | steps touching the pan, by body |",
+            "|---|---|---|---|---|---|---|---|---|"]
+    kv = lambda m: ", ".join(f"{k} {v}" for k, v in m.items()) or "none"  # noqa: E731
+    for d in docs:
+        for r in d["summary"]:
+            fp = r["first_push"]
+            touch: dict[str, int] = {}
+            for e in d["per_episode"]:
+                if e["mode"] == r["mode"]:
+                    for k, v in e["pan_touch_steps"].items():
+                        touch[k] = touch.get(k, 0) + v
+            out.append(f"| {d['obstacle']} | {names.get(r['mode'], r['mode'])} | {r['success']}/{r['episodes']} | "
+                       f"{r['pan_moved_over_3cm']} | {fp['episodes']} | {fp['failed']} | {kv(fp['phase'])} | "
+                       f"{kv(fp['touching'])} | {kv(dict(sorted(touch.items(), key=lambda x: -x[1])))} |")
+    return "\n".join(out)
+
+
 def bench_eval_table(name: str) -> str:
     """Wall time of one `eval` command from a checkout of two commits, each run in the order listed."""
     doc = load(name)
@@ -841,6 +885,7 @@ SECTIONS = {
     "bench_page_meshes": lambda: bench_before_after_table("bench_studio_page_meshes"),
     "bench_eval_bodies": lambda: bench_eval_table("bench_eval_bodies"),
     "page_frames": page_frames_table,
+    "hold_height": hold_height_table,
     "bench_environment_map": lambda: bench_before_after_table("bench_studio_environment_map"),
 }
 
