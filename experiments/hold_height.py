@@ -14,7 +14,8 @@ pushes the pan:
   where it was), and the bowl's distance from the pan in the table plane;
 - the hand goes where the plans send it: per inference, the executed waypoints' height as
   sampled by the policy and, on the project side, after the correction, so a lower plan is
-  either the policy's own (sampled) or the correction's (corrected - sampled).
+  either the policy's own (sampled) or the correction's (corrected - sampled); and how far the
+  correction moved them in the table plane, and in what share of the inferences it moved them.
 
 The modes are two sides of one closed loop (studio.closed_loop.ClosedLoop), as in `eval
 avoidance`: the same scenes and noise, each side with its own queue. The scripted expert on the
@@ -66,7 +67,10 @@ class _Episode:
         self.pan0 = env.object_position("pan")[:2].copy()
         self.poured = False  # the bowl has tilted past UPRIGHT_DEG once
         self.steps: dict[str, list[tuple[float, ...]]] = {p: [] for p in PHASES}  # bowl, hand, grip, to the pan
-        self.plans: dict[str, list[tuple[float, float]]] = {p: [] for p in PHASES}  # sampled - hand, corrected - sampled
+        # per inference: sampled height - hand, the correction's height change and its size in the
+        # table plane, and whether it moved the executed waypoints at all
+        self.plans: dict[str, list[tuple[float, ...]]] = {p: [] for p in PHASES}
+        self.intruding: dict[str, dict[str, int]] = {p: {} for p in PHASES}  # executed waypoints in the margin, by part
         self.n_steps = 0
         self.pan_touch: dict[str, int] = {}  # control steps in which each kind of body touched the pan
         self.first_push: dict[str, Any] | None = None  # where things stood when the pan first moved PAN_MOVED
@@ -123,19 +127,31 @@ class _Episode:
                                "bowl": round(bowl_z, 4), "hand": round(hand_z - self.rest, 4), "held": bool(held),
                                "touching": sorted(set().union(*self.recent))}
 
-    def observe_plan(self, hand_z: float, sampled_z: np.ndarray, corrected_z: np.ndarray) -> None:
+    def observe_plan(self, hand_z: float, sampled: np.ndarray, corrected: np.ndarray, parts: list[str]) -> None:
+        """One inference's executed waypoints (``(n, 3)`` positions), as sampled and as corrected,
+        and the part nearest the obstacle at each executed waypoint the sampled plan had inside
+        the margin."""
         ph = self.phase()
-        if ph is not None and len(sampled_z):
-            self.plans[ph].append((float(np.mean(sampled_z) - hand_z), float(np.mean(corrected_z - sampled_z))))
+        if ph is not None:
+            for part in parts:
+                self.intruding[ph][part] = self.intruding[ph].get(part, 0) + 1
+        if ph is not None and len(sampled):
+            shift = corrected - sampled
+            self.plans[ph].append((float(np.mean(sampled[:, 2]) - hand_z), float(np.mean(shift[:, 2])),
+                                   float(np.mean(np.linalg.norm(shift[:, :2], axis=-1))),
+                                   float(np.abs(shift).max() > 1e-6)))
 
     def summary(self) -> dict[str, Any]:
         out: dict[str, Any] = {"pan_moved": round(float(np.linalg.norm(self.env.object_position("pan")[:2] - self.pan0)), 4),
                                "pan_touch_steps": dict(sorted(self.pan_touch.items())), "first_push": self.first_push}
         for ph in PHASES:
-            s, pl = np.array(self.steps[ph]).reshape(-1, 4), np.array(self.plans[ph]).reshape(-1, 2)
+            s, pl = np.array(self.steps[ph]).reshape(-1, 4), np.array(self.plans[ph]).reshape(-1, 4)
             med = lambda a: None if len(a) == 0 else round(float(np.median(a)), 4)  # noqa: E731
             out[ph] = {"steps": len(s), "bowl": med(s[:, 0]), "hand": med(s[:, 1]), "grip": med(s[:, 2]), "to_pan": med(s[:, 3]),
-                       "inferences": len(pl), "plan_vs_hand": med(pl[:, 0]), "correction": med(pl[:, 1])}
+                       "inferences": len(pl), "plan_vs_hand": med(pl[:, 0]), "correction": med(pl[:, 1]),
+                       "correction_xy": med(pl[:, 2]),
+                       "corrected_share": None if len(pl) == 0 else round(float(pl[:, 3].mean()), 3),
+                       "in_margin_by_part": dict(sorted(self.intruding[ph].items()))}
         return out
 
 
@@ -182,8 +198,12 @@ def run(obstacle: str, seed: int, episodes: int, modes: tuple[str, ...], *, marg
                     for i, (side, ep) in enumerate(zip(loop.sides, eps)):
                         if inf.taken[i] and not side.figures.done:
                             rows = slice(inf.start, inf.start + inf.executed[i])
-                            ep.observe_plan(float(side.obs.robot.ee_position[2]), sampled[i, rows, 2],
-                                            inf.result.actions[i, rows, 2])
+                            proj = inf.projection[i] if inf.projection else None
+                            parts = [] if proj is None else [
+                                proj.part[w] for w in range(rows.start, rows.stop)
+                                if proj.before[w] < inf.guidance[i].margin]
+                            ep.observe_plan(float(side.obs.robot.ee_position[2]), sampled[i, rows, :3],
+                                            inf.result.actions[i, rows, :3], parts)
                 was_done = [side.figures.done for side in loop.sides]
                 loop.step()
                 for side, ep, done in zip(loop.sides, eps, was_done):
@@ -207,7 +227,8 @@ def run(obstacle: str, seed: int, episodes: int, modes: tuple[str, ...], *, marg
 
 
 def summarize(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Per mode and phase, the median over episodes of each episode's medians (metres)."""
+    """Per mode and phase, the median over episodes of each episode's medians (metres), and the
+    executed waypoints inside the margin summed over the episodes, by part."""
     out = []
     for mode in dict.fromkeys(r["mode"] for r in records):
         rs = [r for r in records if r["mode"] == mode]
@@ -220,10 +241,15 @@ def summarize(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
                              "failed": sum(1 for r in rs if r.get("first_push") and not r["success"])}
         for ph in PHASES:
             row[ph] = {}
-            for key in ("bowl", "hand", "grip", "to_pan", "plan_vs_hand", "correction"):
+            for key in ("bowl", "hand", "grip", "to_pan", "plan_vs_hand", "correction", "correction_xy",
+                        "corrected_share"):
                 vals = [r[ph][key] for r in rs if r[ph][key] is not None]
                 row[ph][key] = None if not vals else round(float(np.median(vals)), 4)
             row[ph]["episodes"] = sum(r[ph]["steps"] > 0 for r in rs)
+            parts: Counter = Counter()
+            for r in rs:
+                parts.update(r[ph].get("in_margin_by_part", {}))
+            row[ph]["in_margin_by_part"] = dict(parts.most_common())
         out.append(row)
     return out
 

@@ -768,13 +768,16 @@ def hold_height_table() -> str:
     if not docs:
         return "Not run (`docs/results/hold_height_pour_<obstacle>.json`)."
     cm = lambda v: "-" if v is None else f"{100 * v:.1f}"  # noqa: E731
+    share = lambda v: "-" if v is None else f"{100 * v:.0f}%"  # noqa: E731
+    kv = lambda m: ", ".join(f"{k} {v}" for k, v in m.items()) or "none"  # noqa: E731
     names = {"none": "unguided", "project": "project", "expert": "scripted expert, no obstacle"}
     out = [f"`{d['command']}` (the first {len(d['seeds'])} listed blocked-path scenes, seeds "
            f"{d['seeds'][0]}-{d['seeds'][-1]}, {d['seconds']:.0f} s)" for d in docs]
     out = [";\n".join(out) + ". Heights in cm, medians over the episodes of each episode's median:\n",
            "| obstacle | side | phase | episodes in it | bowl over its rest | hand over the bowl's rest | "
-           "bowl below the hand | bowl to pan | sampled plan - hand | correction |",
-           "|---|---|---|---|---|---|---|---|---|---|"]
+           "bowl below the hand | bowl to pan | sampled plan - hand | correction: height | in the table plane | "
+           "plans it moved | waypoints in the margin, by part |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for d in docs:
         for r in d["summary"]:
             for phase in ("transfer", "arrival", "pouring"):
@@ -783,14 +786,14 @@ def hold_height_table() -> str:
                     continue
                 out.append(f"| {d['obstacle']} | {names.get(r['mode'], r['mode'])} | {phase} | {f['episodes']} | "
                            f"{cm(f['bowl'])} | {cm(f['hand'])} | {cm(f['grip'])} | {cm(f.get('to_pan'))} | {cm(f['plan_vs_hand'])} | "
-                           f"{cm(f['correction'])} |")
+                           f"{cm(f['correction'])} | {cm(f.get('correction_xy'))} | {share(f.get('corrected_share'))} | "
+                           f"{kv(f.get('in_margin_by_part', {})) if r['mode'] == 'project' else '-'} |")
     out += ["\nWhat moves the pan: the pan first 1 cm from where it stood (the phase then, and what touched it in"
             " the three control steps before), and the control steps in which each kind of body touched it, summed"
             " over the episodes:\n",
             "| obstacle | side | success | pan pushed over 3 cm | pan pushed 1 cm | of those, failed | phase of the push "
             "| what touched it | steps touching the pan, by body |",
             "|---|---|---|---|---|---|---|---|---|"]
-    kv = lambda m: ", ".join(f"{k} {v}" for k, v in m.items()) or "none"  # noqa: E731
     for d in docs:
         for r in d["summary"]:
             fp = r["first_push"]
@@ -819,31 +822,62 @@ def bench_eval_table(name: str) -> str:
     return "\n".join(out)
 
 
+def _variants_table(doc: dict, title: str) -> list[str]:
+    """One project_ablation.py document: a row per variant (they share scenes and noise)."""
+    eps = doc["per_episode"]
+    n = len(eps)
+    out = [f"\n{title} (`{doc.get('command', '')}`):\n",
+           "| variant | overrides | success | collision-free | success and collision-free | contact steps by part | "
+           "largest step, median (cm) |\n|---|---|---|---|---|---|---|"]
+    for i, row in enumerate(doc["results"]):
+        recs = [ep[i] for ep in eps]
+        over = ", ".join(f"{k}={v}" for k, v in row.get("overrides", {}).items() if k != "mode") or "defaults"
+        both = sum(r["success"] and r["collision_free"] for r in recs)
+        out.append(f"| {row['mode']} | {over} | {sum(r['success'] for r in recs)}/{n} | "
+                   f"{sum(r['collision_free'] for r in recs)}/{n} | **{both}/{n}** | "
+                   f"{_contact_parts(recs)} | "
+                   f"{100 * _median([r['max_step'] for r in recs]):.1f} |")
+    return out
+
+
+def _paired_counts(doc: dict) -> tuple[int, int]:
+    """Scenes where only the first variant, and only the second, was successful and collision-free."""
+    ok = lambda r: r["success"] and r["collision_free"]  # noqa: E731
+    eps = doc["per_episode"]
+    return sum(ok(e[0]) and not ok(e[1]) for e in eps), sum(ok(e[1]) and not ok(e[0]) for e in eps)
+
+
 def project_ablation_table() -> str:
     """Variants of the project mode as sides of one batch (experiments/project_ablation.py)."""
     out: list[str] = []
-    found = False
     for t, o, suffix, which in [(t, o, s, w) for t, o in PROJECT_SETTINGS
                                 for s, w in (("ablation", "the first"), ("margin_fresh", "fresh: the"))]:
         doc = load(f"{t}_project_{suffix}")
+        if doc:
+            out += _variants_table(doc, f"{t} with the {o}, {which} {len(doc['per_episode'])} accepted scenes from "
+                                        f"seed {doc['seeds'][0]}")
+    return "\n".join(out) if out else "Not run (`python experiments/project_ablation.py ...`, commands in each document)."
+
+
+PROJECT_ARM = (("bottle", "no_arm", "the first {n} listed scenes"), ("bottle", "no_arm_fresh", "fresh: the {n} accepted scenes after those"),
+               ("phone", "no_arm", "the first {n} listed scenes"))
+
+
+def project_arm_table() -> str:
+    """Pour's project mode with and without the arm's link spheres (experiments/project_ablation.py)."""
+    out: list[str] = []
+    pairs = ["\nPaired (the two variants share every scene and noise draw):\n",
+             "| obstacle | scenes | with the arm only | without it only | scenes |", "|---|---|---|---|---|"]
+    for obstacle, suffix, which in PROJECT_ARM:
+        doc = load(f"pour_{obstacle}_project_{suffix}")
         if not doc:
             continue
-        found = True
-        eps = doc["per_episode"]
-        n = len(eps)
-        out.append(f"\n{t} with the {o}, {which} {n} accepted scenes from seed {doc['seeds'][0]} "
-                   f"(`{doc.get('command', '')}`):\n")
-        out.append("| variant | overrides | success | collision-free | success and collision-free | contact steps by part | "
-                   "largest step, median (cm) |\n|---|---|---|---|---|---|---|")
-        for i, row in enumerate(doc["results"]):
-            recs = [ep[i] for ep in eps]
-            over = ", ".join(f"{k}={v}" for k, v in row.get("overrides", {}).items() if k != "mode") or "defaults"
-            both = sum(r["success"] and r["collision_free"] for r in recs)
-            out.append(f"| {row['mode']} | {over} | {sum(r['success'] for r in recs)}/{n} | "
-                       f"{sum(r['collision_free'] for r in recs)}/{n} | **{both}/{n}** | "
-                       f"{_contact_parts(recs)} | "
-                       f"{100 * _median([r['max_step'] for r in recs]):.1f} |")
-    return "\n".join(out) if found else "Not run (`python experiments/project_ablation.py ...`, commands in each document)."
+        n = len(doc["per_episode"])
+        label = which.format(n=n)
+        out += _variants_table(doc, f"pour with the {obstacle}, {label} from seed {doc['seeds'][0]}")
+        first, second = _paired_counts(doc)
+        pairs.append(f"| {obstacle} | {label} | {first} | {second} | {n} |")
+    return "\n".join(out + pairs) if out else "Not run (`docs/results/pour_<obstacle>_project_no_arm*.json`)."
 
 
 # Template marker -> what fills it (docs/results.md is experiments/results_template.md filled in).
@@ -886,6 +920,7 @@ SECTIONS = {
     "bench_eval_bodies": lambda: bench_eval_table("bench_eval_bodies"),
     "page_frames": page_frames_table,
     "hold_height": hold_height_table,
+    "project_arm": project_arm_table,
     "bench_environment_map": lambda: bench_before_after_table("bench_studio_environment_map"),
 }
 
