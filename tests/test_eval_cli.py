@@ -162,3 +162,14 @@ def test_slide_clear_takes_the_first_scenes_it_can_place_and_lists_the_rest():
     assert all("and the robot" in r["reason"] for r in record["rejected"])
     scenes = dict(placed.scenes)
     assert sorted(scenes) == seeds and all(s["clear_robot"] and s["at"] is not None for s in scenes.values())
+
+
+@pytest.mark.parametrize("flag, arm", [([], None), (["--arm"], True), (["--no-arm"], False)])
+def test_the_arm_check_is_the_checkpoints_unless_a_flag_says_otherwise(flag, arm):
+    """Pour's checkpoint turns the arm's spheres off; --arm brings them back (the rows measured
+    with them), --no-arm turns them off for any checkpoint, and no flag leaves the checkpoint's."""
+    from studio.cli import build_parser
+    from studio.cli.eval import _guidance_flags
+
+    args = build_parser().parse_args(["eval", "avoidance", "--task", "pour", "--obstacle", "bottle", *flag])
+    assert _guidance_flags(args).get("arm") is arm

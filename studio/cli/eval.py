@@ -208,7 +208,7 @@ def _guidance_flags(args: argparse.Namespace) -> dict:
         "clip": args.clip, "window": args.window, "xy_only": True if args.xy_only else None,
         "last_step": False if args.no_last_step else None, "cost": args.cost, "c_ob": args.c_ob,
         "margin": args.margin, "smooth": args.smooth, "execute": args.execute,
-        "hysteresis": False if args.no_hysteresis else None, "arm": False if args.no_arm else None,
+        "hysteresis": False if args.no_hysteresis else None, "arm": args.arm,
         "fill": True if args.fill else None,
     }.items() if v is not None}
 
@@ -411,5 +411,7 @@ def _guidance_args(a: argparse.ArgumentParser) -> None:
     project.add_argument("--smooth", type=float, default=None, help="smoothness beta of the correction (0: none)")
     project.add_argument("--execute", type=int, default=None, help="executed steps while a correction is active")
     project.add_argument("--no-hysteresis", action="store_true", help="choose the detour side afresh every inference")
-    project.add_argument("--no-arm", action="store_true", help="check the grasp point and the held object only")
+    project.add_argument("--arm", action=argparse.BooleanOptionalAction, default=None,
+                         help="check the arm's link spheres too (--arm), or the grasp point and the held object "
+                              "only (--no-arm); default: the checkpoint's guidance (pour's: --no-arm)")
     project.add_argument("--fill", action="store_true", help="measure obstacles with the volume behind their visible points")
