@@ -327,6 +327,12 @@ BLOCKED_LISTS = (("pour", "bottle", "40:120"), ("brush", "kettle", "40:1200"), (
                  ("tape_to_drawer", "bottle", "40:140"))
 
 
+# The project rows below ran with the arm's link spheres checked; pour's checkpoint has since turned
+# them off (its guidance's "arm": false, docs/results.md section 9), so its commands say --arm.
+def _arm(task: str) -> str:
+    return " --arm" if task == "pour" else ""
+
+
 def blocked_lists() -> list[tuple[str, str]]:
     return [(f"blocked_list_{t}_{o}", f"sim blocked --task {t} --obstacles {o} --seeds {seeds} --write --json")
             for t, o, seeds in BLOCKED_LISTS]
@@ -339,7 +345,7 @@ PROJECT_MORE = (("pour", "phone", 30), ("tape_to_drawer", "bottle", 12), ("pour"
 
 def blocked_project_more() -> list[tuple[str, str]]:
     return [(f"{t}_project_avoid_{o}", f"eval avoidance --task {t} --checkpoint studio/checkpoints/{t} --obstacle {o} "
-                                       f"--seed {BLOCKED_EVAL_SEED} --episodes {n} --modes none,clean,project --json")
+                                       f"--seed {BLOCKED_EVAL_SEED} --episodes {n} --modes none,clean,project{_arm(t)} --json")
             for t, o, n in PROJECT_MORE]
 
 
@@ -351,7 +357,7 @@ UNSEEN_MESHES = ("cone", "l_bracket", "capsule")
 def unseen_meshes() -> list[tuple[str, str]]:
     return [(f"pour_project_avoid_mesh_{m}", f"eval avoidance --task pour --checkpoint studio/checkpoints/pour "
                                              f"--obstacle experiments/meshes/{m}.stl --seed {BLOCKED_EVAL_SEED} "
-                                             f"--episodes 10 --modes none,clean,project --json")
+                                             f"--episodes 10 --modes none,clean,project --arm --json")
             for m in UNSEEN_MESHES]
 
 
@@ -380,7 +386,7 @@ def project_margin5() -> list[tuple[str, str]]:
 # so both run on the slide rule the issue was written against.
 def project_shown() -> list[tuple[str, str]]:
     return [(f"{t}_project_shown_kettle", f"eval avoidance --task {t} --checkpoint studio/checkpoints/{t} --obstacle kettle "
-                                          "--placement slide --seed 40 --episodes 10 --modes none,project --json")
+                                          f"--placement slide --seed 40 --episodes 10 --modes none,project{_arm(t)} --json")
             for t in ("tape_to_drawer", "pour")]
 
 
@@ -391,7 +397,7 @@ def blocked_project() -> list[tuple[str, str]]:
         # --margin 0.04: the margin these rows ran at; brush's checkpoint has since taken 5 cm
         cmds.append((f"{t}_project_avoid_{o}", f"eval avoidance --task {t} --checkpoint studio/checkpoints/{t} --obstacle {o} "
                                                f"--placement {placement} --seed {seed} --episodes {PROJECT_EPISODES} "
-                                               "--modes none,clean,project --margin 0.04 --json"))
+                                               f"--modes none,clean,project --margin 0.04{_arm(t)} --json"))
     return cmds
 
 
