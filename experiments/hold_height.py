@@ -173,11 +173,13 @@ def _expert_episode(env: Any, seed: int) -> dict[str, Any]:
     return {"seed": seed, "mode": "expert", "success": bool(success), **ep.summary()}
 
 
-def run(obstacle: str, seed: int, episodes: int, modes: tuple[str, ...], *, margin: float | None) -> dict[str, Any]:
+def run(obstacle: str, seed: int, episodes: int, modes: tuple[str, ...], *, margin: float | None,
+        arm: bool | None = None) -> dict[str, Any]:
     from sim import ObstacleRequest
     from studio.evaluation import EvalSpec, SceneRunner, blocked_spec, default_checkpoint
 
-    guidance = tuple({"margin": margin} if (m == "project" and margin is not None) else {} for m in modes)
+    project = {k: v for k, v in (("margin", margin), ("arm", arm)) if v is not None}
+    guidance = tuple(project if m == "project" else {} for m in modes)
     spec = EvalSpec(task="pour", checkpoint=str(default_checkpoint("pour")), obstacle=obstacle, modes=modes,
                     guidance=guidance)
     spec, seeds, placement = blocked_spec(spec, obstacle, seed, episodes)
@@ -220,7 +222,7 @@ def run(obstacle: str, seed: int, episodes: int, modes: tuple[str, ...], *, marg
             records.append(_expert_episode(runner.envs[0], s))
     finally:
         runner.close()
-    return {"task": "pour", "obstacle": obstacle, "modes": list(modes), "margin": margin, "seeds": seeds,
+    return {"task": "pour", "obstacle": obstacle, "modes": list(modes), "margin": margin, "arm": arm, "seeds": seeds,
             "placement": {"rule": placement["rule"], "tried": placement["tried"]},
             "constants": {"lifted_m": LIFTED, "upright_deg": UPRIGHT_DEG, "near_pan_m": NEAR_PAN},
             "summary": summarize(records), "per_episode": records}
@@ -261,13 +263,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--episodes", type=int, default=30)
     ap.add_argument("--modes", default="none,project")
     ap.add_argument("--margin", type=float, default=None, help="the project side's margin (default: the checkpoint's)")
+    ap.add_argument("--arm", action=argparse.BooleanOptionalAction, default=None,
+                    help="the project side checks the arm's link spheres (default: the checkpoint's)")
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args(argv)
     import torch
 
     torch.set_num_threads(1)
     t0 = time.perf_counter()
-    doc = run(args.obstacle, args.seed, args.episodes, tuple(args.modes.split(",")), margin=args.margin)
+    doc = run(args.obstacle, args.seed, args.episodes, tuple(args.modes.split(",")), margin=args.margin, arm=args.arm)
     doc["seconds"] = round(time.perf_counter() - t0, 1)
     doc["command"] = " ".join(["python", "experiments/hold_height.py", *sys.argv[1:]])
     args.out.parent.mkdir(parents=True, exist_ok=True)
