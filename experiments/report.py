@@ -761,10 +761,21 @@ def page_frames_table(name: str = "page_frames") -> str:
     return "\n".join(out)
 
 
+# The probe's documents: suffix, the label of its rows, the sides shown (the no-arm run meets the
+# bottle run's scenes, where its unguided side and the expert recorded the same episodes).
+HOLD_HEIGHT = (("bottle", "bottle", ("none", "project", "expert")), ("phone", "phone", ("none", "project", "expert")),
+               ("bottle_no_arm", "bottle, project without the arm's spheres", ("project",)))
+
+
 def hold_height_table() -> str:
     """How high the carried bowl travels on pour and what pushes the pan, by side and phase
     (experiments/hold_height.py)."""
-    docs = [d for d in (load(f"hold_height_pour_{o}") for o in ("bottle", "phone")) if d]
+    docs = []
+    for suffix, label, sides in HOLD_HEIGHT:
+        d = load(f"hold_height_pour_{suffix}")
+        if d:
+            d = dict(d, obstacle=label, summary=[r for r in d["summary"] if r["mode"] in sides])
+            docs.append(d)
     if not docs:
         return "Not run (`docs/results/hold_height_pour_<obstacle>.json`)."
     cm = lambda v: "-" if v is None else f"{100 * v:.1f}"  # noqa: E731
@@ -773,7 +784,9 @@ def hold_height_table() -> str:
     names = {"none": "unguided", "project": "project", "expert": "scripted expert, no obstacle"}
     out = [f"`{d['command']}` (the first {len(d['seeds'])} listed blocked-path scenes, seeds "
            f"{d['seeds'][0]}-{d['seeds'][-1]}, {d['seconds']:.0f} s)" for d in docs]
-    out = [";\n".join(out) + ". Heights in cm, medians over the episodes of each episode's median:\n",
+    out = [";\n".join(out) + (". Distances in cm and the share of plans the correction moved are medians over the "
+                                "episodes of each episode's median or share; the waypoints inside the margin are "
+                                "summed over the episodes:\n"),
            "| obstacle | side | phase | episodes in it | bowl over its rest | hand over the bowl's rest | "
            "bowl below the hand | bowl to pan | sampled plan - hand | correction: height | in the table plane | "
            "plans it moved | waypoints in the margin, by part |",
@@ -859,25 +872,28 @@ def project_ablation_table() -> str:
     return "\n".join(out) if out else "Not run (`python experiments/project_ablation.py ...`, commands in each document)."
 
 
-PROJECT_ARM = (("bottle", "no_arm", "the first {n} listed scenes"), ("bottle", "no_arm_fresh", "fresh: the {n} accepted scenes after those"),
-               ("phone", "no_arm", "the first {n} listed scenes"))
+PROJECT_ARM = (("pour", "bottle", "no_arm", "the first {n} listed scenes"),
+               ("pour", "bottle", "no_arm_fresh", "fresh: the {n} accepted scenes after those"),
+               ("pour", "phone", "no_arm", "the first {n} listed scenes"),
+               ("brush", "kettle", "no_arm", "the first {n} listed scenes"))
 
 
 def project_arm_table() -> str:
-    """Pour's project mode with and without the arm's link spheres (experiments/project_ablation.py)."""
+    """The project mode with and without the arm's link spheres (experiments/project_ablation.py)."""
     out: list[str] = []
-    pairs = ["\nPaired (the two variants share every scene and noise draw):\n",
-             "| obstacle | scenes | with the arm only | without it only | scenes |", "|---|---|---|---|---|"]
-    for obstacle, suffix, which in PROJECT_ARM:
-        doc = load(f"pour_{obstacle}_project_{suffix}")
+    pairs = ["\nPaired (the two variants share every scene and noise draw): scenes where only one of them was "
+             "successful and collision-free.\n",
+             "| task | obstacle | scenes | with the arm only | without it only | scenes |", "|---|---|---|---|---|---|"]
+    for task, obstacle, suffix, which in PROJECT_ARM:
+        doc = load(f"{task}_{obstacle}_project_{suffix}")
         if not doc:
             continue
         n = len(doc["per_episode"])
         label = which.format(n=n)
-        out += _variants_table(doc, f"pour with the {obstacle}, {label} from seed {doc['seeds'][0]}")
+        out += _variants_table(doc, f"{task} with the {obstacle}, {label} from seed {doc['seeds'][0]}")
         first, second = _paired_counts(doc)
-        pairs.append(f"| {obstacle} | {label} | {first} | {second} | {n} |")
-    return "\n".join(out + pairs) if out else "Not run (`docs/results/pour_<obstacle>_project_no_arm*.json`)."
+        pairs.append(f"| {task} | {obstacle} | {label} | {first} | {second} | {n} |")
+    return "\n".join(out + pairs) if out else "Not run (`docs/results/<task>_<obstacle>_project_no_arm*.json`)."
 
 
 # Template marker -> what fills it (docs/results.md is experiments/results_template.md filled in).
