@@ -55,9 +55,9 @@ def test_clean_guidance_clears_the_obstacle_more_often(task):
 def test_the_project_mode_clears_the_blocked_pour_scenes_that_unguided_hits():
     """Four listed blocked-path pour scenes (the bottle on the bowl's way): the unguided policy
     touches the bottle in each (the scenes are accepted only if the expert does), the project mode
-    keeps clear. Measured on 30 such scenes (docs/results.md section 9): project collision-free
-    30/30 and successful 23/30, unguided collision-free 0/30; a correct build fails these bounds
-    with p < 0.01."""
+    keeps clear. Measured on 30 such scenes (docs/results.md section 9, pour's checkpoint without
+    the arm's spheres): project collision-free 30/30 and successful 26/30, unguided collision-free
+    0/30; a correct build fails these bounds with p < 0.01."""
     from studio.evaluation import EvalSpec, blocked_spec, default_checkpoint, run_episodes
 
     spec = EvalSpec(task="pour", checkpoint=str(default_checkpoint("pour")), modes=("none", "project"),
