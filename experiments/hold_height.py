@@ -26,7 +26,8 @@ plane), ``arrival`` within 15 cm; ``pouring`` from its first tilt past 30 degree
 hand holds it.
 
 Where the pan is pushed: per episode, the control steps in which each kind of body touched the
-pan (the bowl, the hand, the arm, the spheres, the obstacle), and where things stood when the
+pan (the bowl, the hand, the arm, the robot's base, the bowl's contents, the obstacle), and
+where things stood when the
 pan had first moved 1 cm (the phase, the heights, what touched it in the last three steps).
 """
 
@@ -47,7 +48,7 @@ UPRIGHT_DEG = 30.0  # tilted less than this: not pouring yet
 NEAR_PAN = 0.15  # metres, bowl centre to pan centre in the table plane: arriving
 PHASES = ("transfer", "arrival", "pouring")
 PAN_MOVED = 0.01  # metres in the table plane: the pan has been pushed
-PUSH_WINDOW = 3  # control steps before the push whose contacts with the pan it names
+PUSH_WINDOW = 3  # control steps, up to and including the push, whose contacts with the pan it names
 
 
 def _tilt_deg(quat: np.ndarray) -> float:
@@ -78,20 +79,20 @@ class _Episode:
 
     def _touching_pan(self) -> set[str]:
         """What touches the pan at the end of this control step: the bowl, the hand (gripper), the
-        arm, the spheres, the obstacle."""
+        arm, the robot's base, the bowl's contents, the obstacle."""
         import pybullet as p
 
         from sim.robot import HAND_LINK
 
         env = self.env
         pan = env.objects["pan"].body
-        kinds = {env.objects[n].body: "spheres" for n in env.names_by_role("content")}
+        kinds = {env.objects[n].body: "contents" for n in env.names_by_role("content")}
         kinds[env.objects["bowl"].body] = "bowl"
         kinds.update({env.objects[n].body: "obstacle" for n in env.names_by_role("obstacle")})
         found = set()
         for c in p.getContactPoints(bodyA=pan, physicsClientId=env.cid):
             if c[2] == env.robot.body:
-                found.add("gripper" if c[4] >= HAND_LINK else "arm")
+                found.add("base" if c[4] < 0 else "gripper" if c[4] >= HAND_LINK else "arm")
             elif c[2] in kinds:
                 found.add(kinds[c[2]])
         return found
@@ -127,10 +128,12 @@ class _Episode:
                                "bowl": round(bowl_z, 4), "hand": round(hand_z - self.rest, 4), "held": bool(held),
                                "touching": sorted(set().union(*self.recent))}
 
-    def observe_plan(self, hand_z: float, sampled: np.ndarray, corrected: np.ndarray, parts: list[str]) -> None:
-        """One inference's executed waypoints (``(n, 3)`` positions), as sampled and as corrected,
-        and the part nearest the obstacle at each executed waypoint the sampled plan had inside
-        the margin."""
+    def observe_plan(self, hand_z: float, sampled: np.ndarray, corrected: np.ndarray, parts: list[str],
+                     corrected_any: bool) -> None:
+        """One inference's executed waypoints (``(n, 3)`` positions), as sampled and as corrected;
+        the part nearest the obstacle at each executed waypoint the sampled plan had inside the
+        margin; whether the correction ran at all (a plan it leaves alone can still be slowed to
+        the policy's speed from where the robot was sent, which is not a correction)."""
         ph = self.phase()
         if ph is not None:
             for part in parts:
@@ -139,7 +142,7 @@ class _Episode:
             shift = corrected - sampled
             self.plans[ph].append((float(np.mean(sampled[:, 2]) - hand_z), float(np.mean(shift[:, 2])),
                                    float(np.mean(np.linalg.norm(shift[:, :2], axis=-1))),
-                                   float(np.abs(shift).max() > 1e-6)))
+                                   float(corrected_any)))
 
     def summary(self) -> dict[str, Any]:
         out: dict[str, Any] = {"pan_moved": round(float(np.linalg.norm(self.env.object_position("pan")[:2] - self.pan0)), 4),
@@ -202,10 +205,11 @@ def run(obstacle: str, seed: int, episodes: int, modes: tuple[str, ...], *, marg
                             rows = slice(inf.start, inf.start + inf.executed[i])
                             proj = inf.projection[i] if inf.projection else None
                             parts = [] if proj is None else [
-                                proj.part[w] for w in range(rows.start, rows.stop)
+                                proj.part_before[w] for w in range(rows.start, rows.stop)
                                 if proj.before[w] < inf.guidance[i].margin]
                             ep.observe_plan(float(side.obs.robot.ee_position[2]), sampled[i, rows, :3],
-                                            inf.result.actions[i, rows, :3], parts)
+                                            inf.result.actions[i, rows, :3], parts,
+                                            proj is not None and proj.iterations > 0)
                 was_done = [side.figures.done for side in loop.sides]
                 loop.step()
                 for side, ep, done in zip(loop.sides, eps, was_done):
@@ -222,7 +226,9 @@ def run(obstacle: str, seed: int, episodes: int, modes: tuple[str, ...], *, marg
             records.append(_expert_episode(runner.envs[0], s))
     finally:
         runner.close()
-    return {"task": "pour", "obstacle": obstacle, "modes": list(modes), "margin": margin, "arm": arm, "seeds": seeds,
+    used = {m: side.guidance.to_dict() for m, side in zip(modes, loop.sides)}  # after the checkpoint's defaults
+    return {"task": "pour", "obstacle": obstacle, "modes": list(modes), "margin": margin, "arm": arm, "guidance": used,
+            "seeds": seeds,
             "placement": {"rule": placement["rule"], "tried": placement["tried"]},
             "constants": {"lifted_m": LIFTED, "upright_deg": UPRIGHT_DEG, "near_pan_m": NEAR_PAN},
             "summary": summarize(records), "per_episode": records}

@@ -784,12 +784,12 @@ def hold_height_table() -> str:
     names = {"none": "unguided", "project": "project", "expert": "scripted expert, no obstacle"}
     out = [f"`{d['command']}` (the first {len(d['seeds'])} listed blocked-path scenes, seeds "
            f"{d['seeds'][0]}-{d['seeds'][-1]}, {d['seconds']:.0f} s)" for d in docs]
-    out = [";\n".join(out) + (". Distances in cm and the share of plans the correction moved are medians over the "
+    out = [";\n".join(out) + (". Distances in cm and the share of plans the correction ran on are medians over the "
                                 "episodes of each episode's median or share; the waypoints inside the margin are "
                                 "summed over the episodes:\n"),
            "| obstacle | side | phase | episodes in it | bowl over its rest | hand over the bowl's rest | "
            "bowl below the hand | bowl to pan | sampled plan - hand | correction: height | in the table plane | "
-           "plans it moved | waypoints in the margin, by part |",
+           "plans it corrected | waypoints in the margin, by part |",
            "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for d in docs:
         for r in d["summary"]:
@@ -802,7 +802,7 @@ def hold_height_table() -> str:
                            f"{cm(f['correction'])} | {cm(f.get('correction_xy'))} | {share(f.get('corrected_share'))} | "
                            f"{kv(f.get('in_margin_by_part', {})) if r['mode'] == 'project' else '-'} |")
     out += ["\nWhat moves the pan: the pan first 1 cm from where it stood (the phase then, and what touched it in"
-            " the three control steps before), and the control steps in which each kind of body touched it, summed"
+            " the three control steps up to it), and the control steps in which each kind of body touched it, summed"
             " over the episodes:\n",
             "| obstacle | side | success | pan pushed over 3 cm | pan pushed 1 cm | of those, failed | phase of the push "
             "| what touched it | steps touching the pan, by body |",

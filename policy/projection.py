@@ -93,6 +93,7 @@ class Projection:
         before: ``(Ta,)`` clearance per waypoint of the sampled plan, metres (inf: no obstacle).
         after: ``(Ta,)`` the same for the corrected plan.
         part: per waypoint, which part is nearest the obstacle in the corrected plan.
+        part_before: the same for the sampled plan.
         verified: executed waypoints (from ``start``) that passed, in a row.
         side: ``(3,)`` the detour side chosen (a horizontal unit vector from the obstacle), or None.
         iterations: how many iterations ran.
@@ -107,6 +108,7 @@ class Projection:
     side: np.ndarray | None
     iterations: int
     moved: float
+    part_before: list[str] = field(default_factory=list)
 
     @property
     def active(self) -> bool:
@@ -248,7 +250,7 @@ def project(
     centre = cloud.mean(axis=0)
     inv = _metric_inverse(ta, float(smooth), int(start))
     points, radius, parts = _body_points(pos, rot, bodies)
-    before, _, _ = _nearest(tree, cloud, points, radius)
+    before, nearest_before, _ = _nearest(tree, cloud, points, radius)
     kept = None if (side is None or not hysteresis) else np.asarray(side, np.float64)
     chosen = kept
     # A plan whose horizontal chord is under DIRECTED (pour holding the bowl over the pan; a lift
@@ -303,7 +305,8 @@ def project(
     moved = float(np.linalg.norm(pos[start:] - policy_pos[start:], axis=1).max(initial=0.0))
     return Projection(actions=out.astype(np.float32), before=before, after=after,
                       part=[PARTS[parts[j]] for j in nearest_body], verified=verified,
-                      side=None if chosen is None else chosen.astype(np.float32), iterations=done, moved=moved)
+                      side=None if chosen is None else chosen.astype(np.float32), iterations=done, moved=moved,
+                      part_before=[PARTS[parts[j]] for j in nearest_before])
 
 
 def step_limit(sampled: np.ndarray) -> float:

@@ -89,6 +89,17 @@ def test_the_held_object_and_the_arm_are_kept_clear_too() -> None:
     assert out.moved > 0.03 and "arm" in out.part
 
 
+def test_the_part_that_intruded_is_named_for_the_sampled_plan() -> None:
+    """Where the sampled plan was inside the margin, ``part_before`` names what was there (the
+    held object: the grasp point clears the post by 7 cm), whatever is nearest after the push."""
+    plan, cloud = straight_plan(y=0.12), cylinder()
+    held = np.array([[0.0, dy, 0.0] for dy in np.linspace(0.0, 0.1, 11)])
+    out = project(plan, cloud, Bodies(held=held), margin=0.04, smooth=20.0, start=1, n_execute=8)
+    inside = np.flatnonzero(out.before < 0.04)
+    assert len(out.part_before) == len(plan) and len(inside) > 0
+    assert {out.part_before[i] for i in inside} == {"grasped"}
+
+
 def test_the_detour_keeps_the_side_it_chose() -> None:
     cloud = cylinder()
     left = project(straight_plan(y=0.01), cloud, Bodies(), margin=0.04, smooth=20.0, start=1, n_execute=8)
