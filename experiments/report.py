@@ -687,10 +687,13 @@ def project_shown_table() -> str:
     out = ["| task | mode | success | collision-free | success and collision-free | contact steps by part |",
            "|---|---|---|---|---|---|"]
     found = False
-    for t in ("tape_to_drawer", "pour"):
-        doc = load(f"{t}_project_shown_kettle")
+    for t, name, optional in (("tape_to_drawer", "tape_to_drawer_project_shown_kettle", False),
+                              ("pour", "pour_project_shown_kettle", False),
+                              ("pour, without the arm's spheres (its checkpoint now)", "pour_project_shown_kettle_no_arm", True)):
+        doc = load(name)
         if not doc:
-            out.append(f"| {t} | not run | | | | |")
+            if not optional:
+                out.append(f"| {t} | not run | | | | |")
             continue
         found = True
         eps, n = doc["per_episode"], len(doc["per_episode"])

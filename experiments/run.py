@@ -390,6 +390,12 @@ def project_shown() -> list[tuple[str, str]]:
             for t in ("tape_to_drawer", "pour")]
 
 
+# The same check on pour with its checkpoint's guidance as it is now (no arm spheres).
+def project_shown_no_arm() -> list[tuple[str, str]]:
+    return [("pour_project_shown_kettle_no_arm", "eval avoidance --task pour --checkpoint studio/checkpoints/pour "
+             "--obstacle kettle --placement slide --seed 40 --episodes 10 --modes none,project --json")]
+
+
 def blocked_project() -> list[tuple[str, str]]:
     cmds = []
     for t, o, placement in PROJECT_SETTINGS:
@@ -436,6 +442,7 @@ GROUPS = {
     "unseen_meshes": unseen_meshes,
     "project_slide_clear": project_slide_clear,
     "project_shown": project_shown,
+    "project_shown_no_arm": project_shown_no_arm,
     "project_margin5": project_margin5,
 }
 
