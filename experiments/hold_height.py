@@ -277,7 +277,10 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.set_num_threads(1)
     t0 = time.perf_counter()
-    doc = run(args.obstacle, args.seed, args.episodes, tuple(args.modes.split(",")), margin=args.margin, arm=args.arm)
+    try:
+        doc = run(args.obstacle, args.seed, args.episodes, tuple(args.modes.split(",")), margin=args.margin, arm=args.arm)
+    except ValueError as exc:  # an unknown obstacle or mode, a bad margin: the schema's own message
+        raise SystemExit(f"hold_height: {exc}") from None
     doc["seconds"] = round(time.perf_counter() - t0, 1)
     doc["command"] = " ".join(["python", "experiments/hold_height.py", *sys.argv[1:]])
     args.out.parent.mkdir(parents=True, exist_ok=True)
