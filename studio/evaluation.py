@@ -244,7 +244,9 @@ def calibrate_report(spec: EvalSpec, obstacles: Sequence[str], rhos: Sequence[fl
     """Each guided mode's best rho: success_and_collision_free over ``obstacles`` x ``seeds``.
 
     Every (mode, rho) pair is one member of the same batched closed loop, so the grid meets
-    the same scenes and noise. Ties go to the smaller rho (the gentler push). ``spec.modes``
+    the same scenes and noise. A tie on that rate goes to the higher collision-free rate, then
+    the higher success rate, then the smaller rho (the gentler push): on scenes where no rho
+    both clears and succeeds, the rate alone would always pick the gentlest. ``spec.modes``
     are the guided modes to calibrate; ``spec.guidance`` holds one override dict for all.
     ``placement`` ``blocked`` (or ``slide_clear``): per obstacle, the first ``len(seeds)``
     accepted scenes of that rule from ``seeds[0]`` on (the evaluation's rule on the calibration
@@ -275,7 +277,9 @@ def calibrate_report(spec: EvalSpec, obstacles: Sequence[str], rhos: Sequence[fl
                    "collision_free": rate(key, lambda rec: rec["collision_free"])} for key in records}
     best = {}
     for mode in spec.modes:
-        ranked = sorted(rhos, key=lambda r: (-table[f"{mode}@{float(r):g}"], r))
+        ranked = sorted(rhos, key=lambda r: (-table[f"{mode}@{float(r):g}"],
+                                             -parts[f"{mode}@{float(r):g}"]["collision_free"],
+                                             -parts[f"{mode}@{float(r):g}"]["success"], r))
         best[mode] = float(ranked[0])
     from studio.closed_loop import resolve_backend
 

@@ -117,9 +117,11 @@ def test_calibrate_writes_each_modes_best_rho_and_avoidance_then_uses_it(checkpo
     doc = json.loads(out.stdout)
     assert doc["seeds"] == [500] and doc["grid"] == [0.005, 0.02]
     assert set(doc["score"]) == {"noisy@0.005", "noisy@0.02", "clean@0.005", "clean@0.02"}
-    for mode in ("noisy", "clean"):  # the best score, ties to the smaller rho
-        best = max(doc["score"][f"{mode}@{r:g}"] for r in doc["grid"])
-        assert doc["rho"][mode] == min(r for r in doc["grid"] if doc["score"][f"{mode}@{r:g}"] == best)
+    for mode in ("noisy", "clean"):  # the best score; ties to collision-free, success, the smaller rho
+        def rank(r):
+            key = f"{mode}@{r:g}"
+            return (doc["score"][key], doc["rates"][key]["collision_free"], doc["rates"][key]["success"], -r)
+        assert doc["rho"][mode] == max(doc["grid"], key=rank)
     meta = json.loads((ckpt / "config.json").read_text())
     assert meta["guidance_calibration"]["rho"] == doc["rho"] and meta["config"]["guidance"]["rho"] == doc["rho"]["clean"]
     assert meta["config"]["guidance"]["q_star"] == 0.2  # the setting it was calibrated at becomes the default
