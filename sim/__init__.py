@@ -16,7 +16,7 @@ _WHERE = {
     "sim.follower": ("WaypointFollower",),
     "sim.episode": ("EpisodeResult", "expert_policy", "idle_policy", "random_policy", "run_episode"),
     "sim.tasks": ("make_task", "task_class", "task_names"),
-    "sim.types": ("ACTION_DIM", "COLLISION_PARTS", "STATE_DIM", "Observation", "RobotState", "StepInfo"),
+    "sim.types": ("ACTION_DIM", "COLLISION_PARTS", "COLLISION_PHASES", "STATE_DIM", "Observation", "RobotState", "StepInfo"),
 }
 _MODULE_OF = {name: module for module, names in _WHERE.items() for name in names}
 
@@ -26,7 +26,7 @@ if TYPE_CHECKING:
     from sim.episode import EpisodeResult, expert_policy, idle_policy, random_policy, run_episode
     from sim.follower import WaypointFollower
     from sim.tasks import make_task, task_class, task_names
-    from sim.types import ACTION_DIM, COLLISION_PARTS, STATE_DIM, Observation, RobotState, StepInfo
+    from sim.types import ACTION_DIM, COLLISION_PARTS, COLLISION_PHASES, STATE_DIM, Observation, RobotState, StepInfo
 
 
 def __getattr__(name: str):

@@ -35,7 +35,7 @@ from sim.robot import HAND_LINK, WORKSPACE_HIGH, WORKSPACE_LOW, Panda
 from sim.rotations import rot6d_to_quat
 from sim.follower import WaypointFollower
 from sim.tasks.base import Task
-from sim.types import ACTION_DIM, COLLISION_PARTS, Observation, StepInfo
+from sim.types import ACTION_DIM, COLLISION_PARTS, COLLISION_PHASES, Observation, StepInfo
 from sim.vocabulary import CATEGORIES, COLORS
 
 PHYSICS_HZ = 240
@@ -396,6 +396,8 @@ class Env:
         self._ik_bad_steps = 0
         self._collisions = 0
         self._part_collisions = dict.fromkeys(COLLISION_PARTS, 0)
+        self._phase_collisions = dict.fromkeys(COLLISION_PHASES, 0)
+        self._held = False  # something was held since reset
         self.lost_contents = []
         return self.observe()
 
@@ -449,8 +451,11 @@ class Env:
             reason = (f"IK cannot reach the commanded poses (residual {residual:.2f} m for "
                       f"{IK_PATIENCE} steps): targets out of the arm's reach or joint limits")
         success = bool(self.task.success(self))
+        holding = robot.grasp_constraint is not None
+        self._held = self._held or holding
         if collided:
             self._collisions += 1
+            self._phase_collisions["carry" if holding else "after" if self._held else "reach"] += 1
         for part in parts:
             self._part_collisions[part] += 1
         info = StepInfo(
@@ -546,6 +551,11 @@ class Env:
     def collision_parts(self) -> dict[str, int]:
         """Per part of COLLISION_PARTS, the control steps since reset in which it touched an obstacle."""
         return dict(self._part_collisions)
+
+    @property
+    def collision_phases(self) -> dict[str, int]:
+        """Per phase of COLLISION_PHASES, the control steps since reset in which an obstacle was touched."""
+        return dict(self._phase_collisions)
 
     # Observation ------------------------------------------------------------------------------------
 

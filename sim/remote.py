@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 # The attributes each reply that may change the scene carries back (the mirror).
-MIRRORED = ("objects", "poses", "task", "collision_steps", "collision_parts", "last_step_seconds", "seed", "step_count",
+MIRRORED = ("objects", "poses", "task", "collision_steps", "collision_parts", "collision_phases", "last_step_seconds", "seed", "step_count",
             "instruction", "camera", "lost_contents", "perturbation", "obstacle_requests")
 # Set at construction and never changed by the env itself.
 STATIC = ("n_points", "n_scene_points", "render_enabled", "scene_cloud_enabled", "substeps", "image_size",

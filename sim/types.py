@@ -25,6 +25,9 @@ GRIPPER_CLOSED = 1.0
 # What touched an obstacle: the arm's moving links, the hand and fingers, the held object, or the
 # robot's fixed base (which no motion can move away: an obstacle placed against it).
 COLLISION_PARTS = ("arm", "gripper", "grasped", "base")
+# When it touched: before the first grasp (reach), while something is held (carry), after the
+# held object was let go (after).
+COLLISION_PHASES = ("reach", "carry", "after")
 
 
 @dataclass

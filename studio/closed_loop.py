@@ -161,6 +161,7 @@ class SideFigures:
     step: int = 0
     collisions: int = 0  # control steps during which an obstacle was touched
     collision_parts: dict[str, int] = field(default_factory=dict)  # the same, per part (sim.COLLISION_PARTS)
+    collision_phases: dict[str, int] = field(default_factory=dict)  # the same, per phase (sim.COLLISION_PHASES)
     min_clearance: float = math.inf  # metres, over the rollout so far
     clearance: float = math.inf  # metres, at the last step
     success: bool = False
@@ -175,7 +176,7 @@ class SideFigures:
         """Plain-JSON form (infinite clearance as None)."""
         finite = lambda x: None if not math.isfinite(x) else round(float(x), 4)  # noqa: E731
         return {"step": self.step, "collisions": self.collisions, "collision_parts": dict(self.collision_parts),
-                "min_clearance": finite(self.min_clearance),
+                "collision_phases": dict(self.collision_phases), "min_clearance": finite(self.min_clearance),
                 "clearance": finite(self.clearance), "success": self.success, "done": self.done,
                 "reason": self.reason, "max_step": round(float(self.max_step), 4)}
 
@@ -559,6 +560,7 @@ class ClosedLoop:
             f.step += 1
             f.collisions = side.env.collision_steps
             f.collision_parts = side.env.collision_parts
+            f.collision_phases = side.env.collision_phases
             f.clearance = info.min_clearance
             f.min_clearance = min(f.min_clearance, info.min_clearance)
             f.success = f.success or info.success

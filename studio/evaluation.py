@@ -101,12 +101,14 @@ class SceneRunner:
             obstacles = []
         self.loop.reset(seed, obstacles=obstacles, perturb=spec.perturb, noise_seed=seed)
         figures = self.loop.run(spec.max_steps or self.envs[0].max_steps)
+        spilled = [side.env.task.spilled(side.env) for side in self.loop.sides]
         return [
             {"seed": int(seed), "mode": m, "success": bool(f.success), "steps": f.step,
-             "collision_steps": f.collisions, "collision_parts": f.collision_parts, "collision_free": f.collisions == 0,
+             "collision_steps": f.collisions, "collision_parts": f.collision_parts,
+             "collision_phases": f.collision_phases, "collision_free": f.collisions == 0,
              "min_clearance": None if not math.isfinite(f.min_clearance) else round(f.min_clearance, 4),
-             "reason": f.reason, "max_step": round(f.max_step, 4)}
-            for m, f in zip(spec.modes, figures)
+             "reason": f.reason, "max_step": round(f.max_step, 4), "spilled": n_spilled}
+            for m, f, n_spilled in zip(spec.modes, figures, spilled)
         ]
 
     def close(self) -> None:

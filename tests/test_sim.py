@@ -319,6 +319,7 @@ def test_mesh_file_obstacle_loads_moves_and_counts_collisions(tmp_path):
     assert env.collision_steps > 0
     # Nothing is grasped and the tall column meets the wrist (an arm link) first, above the hand.
     assert env.collision_parts["arm"] > 0 and env.collision_parts["grasped"] == 0
+    assert env.collision_phases == {"reach": env.collision_steps, "carry": 0, "after": 0}  # nothing was ever held
     # Removing it clears the obstacle cloud.
     env.remove_object(name)
     assert len(env.observe().obstacle_points) == 0
@@ -343,9 +344,30 @@ def test_collisions_say_which_part_touched_the_obstacle(task, obstacle, part):
     counts = env.collision_parts
     assert parts == {part} and counts[part] == env.collision_steps > 0
     assert sum(counts.values()) == counts[part]
+    if part == "grasped":  # the bowl touches only while it is carried
+        assert env.collision_phases == {"reach": 0, "carry": env.collision_steps, "after": 0}
+    assert sum(env.collision_phases.values()) == env.collision_steps
     env.reset(0)  # a new episode starts from zero
     assert env.collision_parts == dict.fromkeys(sim.COLLISION_PARTS, 0)
+    assert env.collision_phases == dict.fromkeys(sim.COLLISION_PHASES, 0)
     env.close()
+
+
+def test_pour_counts_the_spheres_outside_bowl_and_pan():
+    env = sim.Env("pour", render=False)
+    env.reset(0)
+    assert env.task.spilled(env) == 0  # all in the bowl at rest
+    sphere = env.names_by_role("content")[0]
+    vessels = [env.object_position(v)[:2] for v in ("bowl", "pan")]
+    spot = max(([x, y] for x in np.linspace(0.3, 0.7, 9) for y in np.linspace(-0.35, 0.35, 15)),
+               key=lambda xy: min(np.hypot(*(np.subtract(xy, v))) for v in vessels))
+    env.move_object(sphere, (*spot, 0.01))  # onto the table, away from both vessels
+    assert env.task.spilled(env) == 1
+    env.close()
+    other = sim.Env("reach_target", render=False)
+    other.reset(0)
+    assert other.task.spilled(other) is None  # no contents, no count
+    other.close()
 
 
 def test_automatic_obstacle_sits_on_the_path_clear_of_targets():

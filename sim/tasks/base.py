@@ -90,6 +90,10 @@ class Task:
     def on_substep(self, env: "Workcell") -> None:
         """Optional per-physics-step measurement (contacts along a stroke, ...)."""
 
+    def spilled(self, env: "Workcell") -> int | None:
+        """How many content pieces lie outside every vessel now (None: the task has no contents)."""
+        return None
+
     def reset_measurements(self) -> None:
         """Clear what ``on_substep`` measured (called on reset)."""
 

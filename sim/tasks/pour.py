@@ -98,5 +98,8 @@ class Pour(Task):
     def success(self, env) -> bool:
         return spheres_in(env, "pan") >= math.ceil(N_SPHERES / 2)
 
+    def spilled(self, env) -> int:
+        return len(env.names_by_role("content")) - spheres_in(env, "pan") - spheres_in(env, "bowl")
+
 
 TASK = Pour
