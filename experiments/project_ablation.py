@@ -18,7 +18,7 @@ import sys
 import time
 from pathlib import Path
 
-from studio.evaluation import EvalSpec, avoidance_report, blocked_spec, default_checkpoint
+from studio.evaluation import EvalSpec, avoidance_report, blocked_spec, default_checkpoint, slide_clear_spec
 
 
 def parse_variant(text: str) -> tuple[str, dict]:
@@ -44,6 +44,8 @@ def run(task: str, obstacle: str, seed: int, episodes: int, variants: list[tuple
     t0 = time.perf_counter()
     if placement == "blocked":
         spec, seeds, record = blocked_spec(spec, obstacle, seed, episodes)
+    elif placement == "slide_clear":
+        spec, seeds, record = slide_clear_spec(spec, obstacle, seed, episodes)
     else:
         seeds, record = list(range(seed, seed + episodes)), None
     doc = avoidance_report(spec, seeds, workers=workers, placement=record)
@@ -64,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=40)
     ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--workers", type=int, default=1)
-    ap.add_argument("--placement", choices=["blocked", "slide"], default="blocked")
+    ap.add_argument("--placement", choices=["blocked", "slide", "slide_clear"], default="blocked")
     ap.add_argument("--variant", action="append", required=True, help="NAME='{\"mode\": ..., field: value}'")
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args(argv)
