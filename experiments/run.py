@@ -324,7 +324,10 @@ PROJECT_SETTINGS = (("pour", "bottle", "blocked"), ("tape_to_drawer", "kettle", 
 # The blocked-path verdicts listed in sim/data/blocked/ (sim blocked --write): (task, obstacle, seeds).
 BLOCKED_LISTS = (("pour", "bottle", "40:120"), ("brush", "kettle", "40:1200"), ("pour", "box", "40:100"),
                  ("pour", "phone", "40:100"), ("pour", "laptop", "40:100"), ("pour", "kettle", "40:100"),
-                 ("tape_to_drawer", "bottle", "40:140"))
+                 ("tape_to_drawer", "bottle", "40:140"),
+                 # extended for issue 18's 30 scenes a setting (paper_way)
+                 ("pour", "kettle", "100:700"), ("pour", "box", "100:420"), ("brush", "bottle", "40:440"),
+                 ("pour", "laptop", "100:300"), ("tape_to_drawer", "bottle", "140:400"))
 
 
 # The project rows below ran with the arm's link spheres checked; pour's checkpoint has since turned
@@ -334,8 +337,11 @@ def _arm(task: str) -> str:
 
 
 def blocked_lists() -> list[tuple[str, str]]:
-    return [(f"blocked_list_{t}_{o}", f"sim blocked --task {t} --obstacles {o} --seeds {seeds} --write --json")
-            for t, o, seeds in BLOCKED_LISTS]
+    names = [f"blocked_list_{t}_{o}" for t, o, _ in BLOCKED_LISTS]
+    names = [n if names.index(n) == i else f"{n}_{seeds.replace(':', '_')}"  # a list extended later
+             for i, (n, (_, _, seeds)) in enumerate(zip(names, BLOCKED_LISTS))]
+    return [(name, f"sim blocked --task {t} --obstacles {o} --seeds {seeds} --write --json")
+            for name, (t, o, seeds) in zip(names, BLOCKED_LISTS)]
 
 
 # The other obstacles with accepted blocked scenes, as many as the lists hold from seed 40
@@ -407,6 +413,53 @@ def blocked_project() -> list[tuple[str, str]]:
     return cmds
 
 
+# Issue 18 item 5: the paper's experiment (its five obstacles on pour, bottle and kettle on brush and
+# tape_to_drawer) on the blocked-path scenes, with the shipped checkpoints as they run now. rho per
+# guided mode from an `eval calibrate` on the same rule's accepted scenes from seed 2000 (6 per
+# obstacle), not written into the checkpoints: the evaluation's 30 scenes reach seed 998 on brush's
+# kettle and 624 on pour's (the rule accepts 3-5% of seeds there), so calibration seeds from 500 would
+# be evaluation scenes, and 1000-1059 are the demonstrations'. The four modes are
+# sides of one closed loop on the first 30 listed scenes from seed 40 (fewer where the lists hold
+# fewer; none where they hold none); tape_to_drawer's kettle fits no blocked scene and runs on the
+# slide_clear scenes from seed 0, as in section 9. The last-step ablation: pour's bottle, box and
+# kettle, noisy and clean without guidance on the final denoising step, at the same rho.
+PAPER_SETTINGS = tuple(("pour", o) for o in OBSTACLES) + (("brush", "bottle"), ("brush", "kettle"),
+                                                          ("tape_to_drawer", "bottle"), ("tape_to_drawer", "kettle"))
+PAPER_CALIBRATION = {"pour": "bottle,box,kettle,phone", "brush": "bottle,kettle", "tape_to_drawer": "bottle"}
+PAPER_LAST_STEP = ("bottle", "box", "kettle")
+PAPER_EPISODES = 30
+
+
+def listed_scenes(task: str, obstacle: str, start: int = BLOCKED_EVAL_SEED) -> int:
+    """Accepted blocked-path scenes from ``start`` on in sim/data/blocked/<task>_<obstacle>.json."""
+    path = ROOT / "sim" / "data" / "blocked" / f"{task}_{obstacle}.json"
+    return sum(s >= start for s in json.loads(path.read_text())["accepted"]) if path.exists() else 0
+
+
+def paper_way() -> list[tuple[str, str]]:
+    cmds = [(f"{t}_paper_calibrate", f"eval calibrate --task {t} --checkpoint studio/checkpoints/{t} --obstacles {obstacles} "
+                                     f"--placement blocked --seed 2000 --episodes 6 --modes noisy,clean --rhos {RHO_GRID} --json")
+            for t, obstacles in PAPER_CALIBRATION.items()]
+    for t, o in PAPER_SETTINGS:
+        calib = OUT / f"{t}_paper_calibrate.json"
+        if not calib.exists():  # the avoidance commands use the rho it found
+            continue
+        rho = json.loads(calib.read_text())["rho"]
+        rhos = f"--rho noisy={rho['noisy']:g},clean={rho['clean']:g}"
+        if t == "tape_to_drawer" and o == "kettle":
+            where = f"--placement slide_clear --seed 0 --episodes {PAPER_EPISODES}"
+        else:
+            n = min(PAPER_EPISODES, listed_scenes(t, o))
+            if n == 0:
+                continue
+            where = f"--placement blocked --seed {BLOCKED_EVAL_SEED} --episodes {n}"
+        base = f"eval avoidance --task {t} --checkpoint studio/checkpoints/{t} --obstacle {o} {where} {rhos}"
+        cmds.append((f"{t}_paper_avoid_{o}", f"{base} --modes none,noisy,clean,project --json"))
+        if t == "pour" and o in PAPER_LAST_STEP:
+            cmds.append((f"{t}_paper_avoid_{o}_no_last_step", f"{base} --modes noisy,clean --no-last-step --json"))
+    return cmds
+
+
 GROUPS = {
     "pour": lambda: task_group("pour", TASK_OBSTACLES["pour"]),
     "pour_generalisation": pour_generalisation,
@@ -444,6 +497,7 @@ GROUPS = {
     "project_shown": project_shown,
     "project_shown_no_arm": project_shown_no_arm,
     "project_margin5": project_margin5,
+    "paper_way": paper_way,
 }
 
 
