@@ -899,6 +899,114 @@ def project_arm_table() -> str:
     return "\n".join(out + pairs) if out else "Not run (`docs/results/<task>_<obstacle>_project_no_arm*.json`)."
 
 
+# Issue 18 item 5 (experiments/run.py paper_way): the paper's settings, its "Ours" (clean guidance,
+# A_0|k) per setting, 5 trials each (w/o guidance: 0% everywhere), and its last-step ablation.
+PAPER_WAY = (("pour", "bottle"), ("pour", "box"), ("pour", "kettle"), ("pour", "phone"), ("pour", "laptop"),
+             ("brush", "bottle"), ("brush", "kettle"), ("tape_to_drawer", "bottle"), ("tape_to_drawer", "kettle"))
+PAPER_CLEAN = {("pour", "bottle"): 100, ("pour", "box"): 60, ("pour", "kettle"): 80, ("pour", "phone"): 100,
+               ("pour", "laptop"): 60, ("brush", "bottle"): 40, ("tape_to_drawer", "bottle"): 20}
+PAPER_NO_LAST = {"noisy": {"bottle": 0, "box": 0, "kettle": 0}, "clean": {"bottle": 100, "box": 60, "kettle": 80}}
+
+
+def _ok(r: dict) -> bool:
+    return bool(r["success"] and r["collision_free"])
+
+
+def _phases(recs: list[dict]) -> str:
+    if not all("collision_phases" in r for r in recs):
+        return "-"
+    total: dict[str, int] = {}
+    for r in recs:
+        for k, v in r["collision_phases"].items():
+            total[k] = total.get(k, 0) + v
+    return ", ".join(f"{k} {v}" for k, v in total.items() if v) or "none"
+
+
+def _clearance_cm(recs: list[dict]) -> str:
+    values = [r["min_clearance"] for r in recs if r.get("min_clearance") is not None]
+    return f"{100 * _median(values):.1f}" if values else "-"
+
+
+def _spilled(recs: list[dict]) -> str:
+    values = [r.get("spilled") for r in recs]
+    if any(v is None for v in values):
+        return "-"
+    return f"{sum(v > 0 for v in values)} ({sum(values)})"
+
+
+def paper_way_table() -> str:
+    """Per setting, the four modes as sides of one loop: rates with Wilson intervals beside the
+    paper's, contacts by part and phase, clearance, largest step and spills; then the paired
+    counts, the last-step ablation and the averages the issue's targets are stated in."""
+    head = ("| task | obstacle | scenes | mode | rho (m) | success | collision-free | success and collision-free | paper | "
+            "contact steps by part | by phase | min clearance, median (cm) | largest step, median (cm) | "
+            "episodes that spilled (spheres) |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    out, pairs, clean_rates, none_free, missing = [head], [], [], [], []
+    for t, o in PAPER_WAY:
+        doc = load(f"{t}_paper_avoid_{o}")
+        if not doc:
+            missing.append(f"{t} / {o}")
+            continue
+        eps, n = doc["per_episode"], len(doc["per_episode"])
+        modes = [r["mode"] for r in eps[0]]
+        where = f"{n} {doc['placement']['rule'] if doc.get('placement') else 'slide'}"
+        for i, m in enumerate(modes):
+            recs = [ep[i] for ep in eps]
+            g = doc["results"][i]["guidance"]
+            rho = f"{g['rho']:g}" if m in ("noisy", "clean") else ""
+            paper = {"none": "0%" if (t, o) in PAPER_CLEAN else "-",
+                     "clean": f"{PAPER_CLEAN[t, o]}%" if (t, o) in PAPER_CLEAN else "-"}.get(m, "-")
+            both = sum(_ok(r) for r in recs)
+            if m == "clean":
+                clean_rates.append(((t, o), both, n))
+            if m == "none":
+                none_free.append(((t, o), sum(r["collision_free"] for r in recs), n))
+            out.append(f"| {t} | {o} | {where} | {m} | {rho} | {rate_ci(sum(r['success'] for r in recs), n)} | "
+                       f"{rate_ci(sum(r['collision_free'] for r in recs), n)} | **{rate_ci(both, n)}** | {paper} | "
+                       f"{_contact_parts(recs)} | {_phases(recs)} | {_clearance_cm(recs)} | "
+                       f"{100 * _median([r['max_step'] for r in recs]):.1f} | {_spilled(recs) if t == 'pour' else '-'} |")
+        for a, b in (("noisy", "none"), ("clean", "none"), ("project", "clean")):
+            if a in modes and b in modes:
+                ai, bi = modes.index(a), modes.index(b)
+                pairs.append(f"| {t} | {o} | {a} against {b} | {sum(_ok(e[ai]) and not _ok(e[bi]) for e in eps)} | "
+                             f"{sum(_ok(e[bi]) and not _ok(e[ai]) for e in eps)} | {n} |")
+    if len(out) == 1:
+        return "Not run (`python experiments/run.py paper_way`)."
+    if missing:
+        out.append(f"\nNo document (no accepted scene in the lists, or not run): {', '.join(missing)}.")
+    out += ["\nPaired (the modes are sides of one loop: the same scenes, each side its own noise stream seeded by "
+            "the scene): scenes where only the first, and only the second, was successful and collision-free.\n",
+            "| task | obstacle | modes | first only | second only | scenes |", "|---|---|---|---|---|---|", *pairs]
+    rows = []
+    for o in PAPER_LAST_STEP_OBSTACLES:
+        with_last, without = load(f"pour_paper_avoid_{o}"), load(f"pour_paper_avoid_{o}_no_last_step")
+        if not (with_last and without):
+            continue
+        for m in ("noisy", "clean"):
+            a = [ep[[r["mode"] for r in with_last["per_episode"][0]].index(m)] for ep in with_last["per_episode"]]
+            b = [ep[[r["mode"] for r in without["per_episode"][0]].index(m)] for ep in without["per_episode"]]
+            rows.append(f"| {o} | {m} | {rate_ci(sum(map(_ok, a)), len(a))} | **{rate_ci(sum(map(_ok, b)), len(b))}** | "
+                        f"{rate_ci(sum(r['collision_free'] for r in b), len(b))} | {PAPER_NO_LAST[m][o]}% | "
+                        f"{sum(r['collision_steps'] for r in a)} / {sum(r['collision_steps'] for r in b)} |")
+    if rows:
+        out += ["\nThe last step's guidance on pour (the same scenes and rho, noisy = the paper's A_k, clean = A_0|k), "
+                "successful and collision-free:\n",
+                "| obstacle | mode | with the last step | without it | collision-free without it | paper, without it | "
+                "contact steps with / without |", "|---|---|---|---|---|---|---|", *rows]
+    if clean_rates:
+        mean = sum(k / n for _, k, n in clean_rates) / len(clean_rates)
+        worst = min(clean_rates, key=lambda x: x[1] / x[2])
+        paper_mean = sum(PAPER_CLEAN.values()) / len(PAPER_CLEAN)
+        out.append(f"\nClean guidance, successful and collision-free, averaged over the {len(clean_rates)} settings run: "
+                   f"**{pct(mean)}** (target 80%, the paper {paper_mean:.1f}% over its seven); lowest "
+                   f"{worst[0][0]} / {worst[0][1]} {worst[1]}/{worst[2]} (target: none below 50%). Unguided collision-free "
+                   f"(target at most 20% each): " + ", ".join(f"{t} / {o} {k}/{n}" for (t, o), k, n in none_free) + ".")
+    return "\n".join(out)
+
+
+PAPER_LAST_STEP_OBSTACLES = ("bottle", "box", "kettle")
+
+
 # Template marker -> what fills it (docs/results.md is experiments/results_template.md filled in).
 SECTIONS = {
     "rgb_budget": training_times,
@@ -940,6 +1048,7 @@ SECTIONS = {
     "page_frames": page_frames_table,
     "hold_height": hold_height_table,
     "project_arm": project_arm_table,
+    "paper_way": paper_way_table,
     "bench_environment_map": lambda: bench_before_after_table("bench_studio_environment_map"),
 }
 
