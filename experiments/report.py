@@ -1005,6 +1005,25 @@ def paper_way_table() -> str:
 
 
 PAPER_LAST_STEP_OBSTACLES = ("bottle", "box", "kettle")
+BLOCKED_LISTS_DIR = Path(__file__).resolve().parents[1] / "sim" / "data" / "blocked"
+
+
+def blocked_lists_table() -> str:
+    """The listed verdicts of the blocked-path rule (sim/data/blocked/): per task and obstacle the
+    seeds checked, the accepted share and the rejections by reason."""
+    out = ["| task | obstacle | seeds checked | accepted | too close to a target at rest | expert's path clear | "
+           "no clean detour |", "|---|---|---|---|---|---|---|"]
+    for path in sorted(BLOCKED_LISTS_DIR.glob("*.json")):
+        doc = json.loads(path.read_text())
+        scenes = doc["scenes"]
+        reasons = [v["reason"] or "" for v in scenes if not v["accepted"]]
+        close = sum("at rest" in r for r in reasons)
+        clear = sum("does not touch" in r for r in reasons)
+        seeds = [v["seed"] for v in scenes]
+        ok = len(doc["accepted"])
+        out.append(f"| {doc['task']} | {doc['obstacle']} | {len(scenes)} ({min(seeds)}-{max(seeds)}) | {ok} ({pct(ok / len(scenes))}) | "
+                   f"{close} | {clear} | {len(reasons) - close - clear} |")
+    return "\n".join(out)
 
 
 # Template marker -> what fills it (docs/results.md is experiments/results_template.md filled in).
@@ -1049,6 +1068,7 @@ SECTIONS = {
     "hold_height": hold_height_table,
     "project_arm": project_arm_table,
     "paper_way": paper_way_table,
+    "blocked_lists": blocked_lists_table,
     "bench_environment_map": lambda: bench_before_after_table("bench_studio_environment_map"),
 }
 
