@@ -905,6 +905,9 @@ PAPER_WAY = (("pour", "bottle"), ("pour", "box"), ("pour", "kettle"), ("pour", "
              ("brush", "bottle"), ("brush", "kettle"), ("tape_to_drawer", "bottle"), ("tape_to_drawer", "kettle"))
 PAPER_CLEAN = {("pour", "bottle"): 100, ("pour", "box"): 60, ("pour", "kettle"): 80, ("pour", "phone"): 100,
                ("pour", "laptop"): 60, ("brush", "bottle"): 40, ("tape_to_drawer", "bottle"): 20}
+# (task column, obstacle, document): another policy on the same scenes, shown below the shipped ones.
+PAPER_WAY_OTHER_POLICIES = (("brush, human-style demos", "bottle", "brush_human_paper_avoid_bottle"),
+                            ("brush, human-style demos", "kettle", "brush_human_paper_avoid_kettle"))
 PAPER_NO_LAST = {"noisy": {"bottle": 0, "box": 0, "kettle": 0}, "clean": {"bottle": 100, "box": 60, "kettle": 80}}
 
 
@@ -942,10 +945,11 @@ def paper_way_table() -> str:
             "contact steps by part | by phase | min clearance, median (cm) | largest step, median (cm) | "
             "episodes that spilled (spheres) |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     out, pairs, clean_rates, none_free, missing = [head], [], [], [], []
-    for t, o in PAPER_WAY:
-        doc = load(f"{t}_paper_avoid_{o}")
+    for t, o, name in [(t, o, f"{t}_paper_avoid_{o}") for t, o in PAPER_WAY] + list(PAPER_WAY_OTHER_POLICIES):
+        doc = load(name)
         if not doc:
-            missing.append(f"{t} / {o}")
+            if name.startswith(t):  # the shipped policies' settings; the others are shown where run
+                missing.append(f"{t} / {o}")
             continue
         eps, n = doc["per_episode"], len(doc["per_episode"])
         modes = [r["mode"] for r in eps[0]]
@@ -957,9 +961,9 @@ def paper_way_table() -> str:
             paper = {"none": "0%" if (t, o) in PAPER_CLEAN else "-",
                      "clean": f"{PAPER_CLEAN[t, o]}%" if (t, o) in PAPER_CLEAN else "-"}.get(m, "-")
             both = sum(_ok(r) for r in recs)
-            if m == "clean":
+            if m == "clean" and (t, o) in PAPER_WAY:
                 clean_rates.append(((t, o), both, n))
-            if m == "none":
+            if m == "none" and (t, o) in PAPER_WAY:
                 none_free.append(((t, o), sum(r["collision_free"] for r in recs), n))
             out.append(f"| {t} | {o} | {where} | {m} | {rho} | {rate_ci(sum(r['success'] for r in recs), n)} | "
                        f"{rate_ci(sum(r['collision_free'] for r in recs), n)} | **{rate_ci(both, n)}** | {paper} | "

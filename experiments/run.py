@@ -460,6 +460,32 @@ def paper_way() -> list[tuple[str, str]]:
     return cmds
 
 
+# The same measurement of brush's human-style policy (section 8's recipe, trained again: runs/ was
+# not kept), at its own calibrated rho and the shipped checkpoint's 5 cm project margin: does the
+# spread of human-style demonstrations let the paper's guidance act on these scenes?
+def paper_way_human() -> list[tuple[str, str]]:
+    run, store = "runs/train/brush_human", "runs/demos/brush_human.zarr"
+    c = f"{run}/checkpoint"
+    cmds = [
+        ("collect_brush_human_retrain", f"demos collect --task brush --episodes 40 --seed 1000 --out {store} --style human "
+                                        "--no-progress --json"),
+        ("train_brush_human_retrain", " ".join(f"train --task brush --demos {store} --out {run} --epochs {HUMAN_EPOCHS['brush']} "
+                                               f"--prediction sample {TRAIN_1}".split())),
+        ("brush_human_retrain_success", f"eval success --task brush --checkpoint {c} --episodes {EVAL_EPISODES} --json"),
+        ("brush_human_paper_calibrate", f"eval calibrate --task brush --checkpoint {c} --obstacles bottle,kettle "
+                                        f"--placement blocked --seed 2000 --episodes 6 --modes noisy,clean --rhos {RHO_GRID} --json"),
+    ]
+    calib = OUT / "brush_human_paper_calibrate.json"
+    if calib.exists():
+        rho = json.loads(calib.read_text())["rho"]
+        cmds += [(f"brush_human_paper_avoid_{o}", f"eval avoidance --task brush --checkpoint {c} --obstacle {o} --placement blocked "
+                                                  f"--seed {BLOCKED_EVAL_SEED} --episodes {PAPER_EPISODES} "
+                                                  f"--rho noisy={rho['noisy']:g},clean={rho['clean']:g} --margin 0.05 "
+                                                  "--modes none,noisy,clean,project --json")
+                 for o in ("bottle", "kettle")]
+    return cmds
+
+
 GROUPS = {
     "pour": lambda: task_group("pour", TASK_OBSTACLES["pour"]),
     "pour_generalisation": pour_generalisation,
@@ -498,6 +524,7 @@ GROUPS = {
     "project_shown_no_arm": project_shown_no_arm,
     "project_margin5": project_margin5,
     "paper_way": paper_way,
+    "paper_way_human": paper_way_human,
 }
 
 
