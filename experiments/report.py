@@ -1009,6 +1009,22 @@ def paper_way_table() -> str:
 
 
 PAPER_LAST_STEP_OBSTACLES = ("bottle", "box", "kettle")
+# pour's project mode at the 4 cm default and at 5 cm: section 10's box scenes, then the accepted
+# scenes after each setting's 30 (fresh). (document, title)
+PAPER_WAY_MARGIN = (("pour_box_project_ablation", "pour with the box, the 30 scenes of the table above"),
+                    ("pour_box_project_margin_fresh", "pour with the box, fresh: the {n} listed scenes after those"),
+                    ("pour_bottle_project_margin_fresh2", "pour with the bottle, fresh: the {n} accepted scenes from seed 116"),
+                    ("pour_phone_project_margin_fresh", "pour with the phone, fresh: the {n} listed scenes after its 30"),
+                    ("pour_kettle_project_margin_fresh", "pour with the kettle, fresh: the {n} listed scenes after its 30"))
+
+
+def paper_way_margin_table() -> str:
+    out: list[str] = []
+    for name, title in PAPER_WAY_MARGIN:
+        doc = load(name)
+        if doc:
+            out += _variants_table(doc, title.format(n=len(doc["per_episode"])))
+    return "\n".join(out) if out else "Not run (`python experiments/project_ablation.py ...`, commands in each document)."
 BLOCKED_LISTS_DIR = Path(__file__).resolve().parents[1] / "sim" / "data" / "blocked"
 
 
@@ -1073,6 +1089,7 @@ SECTIONS = {
     "project_arm": project_arm_table,
     "paper_way": paper_way_table,
     "blocked_lists": blocked_lists_table,
+    "paper_way_margin": paper_way_margin_table,
     "bench_environment_map": lambda: bench_before_after_table("bench_studio_environment_map"),
 }
 
