@@ -336,6 +336,12 @@ def _arm(task: str) -> str:
     return " --arm" if task == "pour" else ""
 
 
+# The pour rows ran at the 4 cm default margin; pour's checkpoint has since taken 5 cm (docs/results.md
+# section 10's fresh scenes), so its project commands say --margin 0.04.
+def _margin4(task: str) -> str:
+    return " --margin 0.04" if task == "pour" else ""
+
+
 def blocked_lists() -> list[tuple[str, str]]:
     names = [f"blocked_list_{t}_{o}" for t, o, _ in BLOCKED_LISTS]
     names = [n if names.index(n) == i else f"{n}_{seeds.replace(':', '_')}"  # a list extended later
@@ -351,7 +357,7 @@ PROJECT_MORE = (("pour", "phone", 30), ("tape_to_drawer", "bottle", 12), ("pour"
 
 def blocked_project_more() -> list[tuple[str, str]]:
     return [(f"{t}_project_avoid_{o}", f"eval avoidance --task {t} --checkpoint studio/checkpoints/{t} --obstacle {o} "
-                                       f"--seed {BLOCKED_EVAL_SEED} --episodes {n} --modes none,clean,project{_arm(t)} --json")
+                                       f"--seed {BLOCKED_EVAL_SEED} --episodes {n} --modes none,clean,project{_arm(t)}{_margin4(t)} --json")
             for t, o, n in PROJECT_MORE]
 
 
@@ -363,7 +369,7 @@ UNSEEN_MESHES = ("cone", "l_bracket", "capsule")
 def unseen_meshes() -> list[tuple[str, str]]:
     return [(f"pour_project_avoid_mesh_{m}", f"eval avoidance --task pour --checkpoint studio/checkpoints/pour "
                                              f"--obstacle experiments/meshes/{m}.stl --seed {BLOCKED_EVAL_SEED} "
-                                             f"--episodes 10 --modes none,clean,project --arm --json")
+                                             f"--episodes 10 --modes none,clean,project --arm --margin 0.04 --json")
             for m in UNSEEN_MESHES]
 
 
@@ -392,14 +398,14 @@ def project_margin5() -> list[tuple[str, str]]:
 # so both run on the slide rule the issue was written against.
 def project_shown() -> list[tuple[str, str]]:
     return [(f"{t}_project_shown_kettle", f"eval avoidance --task {t} --checkpoint studio/checkpoints/{t} --obstacle kettle "
-                                          f"--placement slide --seed 40 --episodes 10 --modes none,project{_arm(t)} --json")
+                                          f"--placement slide --seed 40 --episodes 10 --modes none,project{_arm(t)}{_margin4(t)} --json")
             for t in ("tape_to_drawer", "pour")]
 
 
 # The same check on pour with its checkpoint's guidance as it is now (no arm spheres).
 def project_shown_no_arm() -> list[tuple[str, str]]:
     return [("pour_project_shown_kettle_no_arm", "eval avoidance --task pour --checkpoint studio/checkpoints/pour "
-             "--obstacle kettle --placement slide --seed 40 --episodes 10 --modes none,project --json")]
+             "--obstacle kettle --placement slide --seed 40 --episodes 10 --modes none,project --margin 0.04 --json")]
 
 
 def blocked_project() -> list[tuple[str, str]]:
@@ -454,7 +460,7 @@ def paper_way() -> list[tuple[str, str]]:
                 continue
             where = f"--placement blocked --seed {BLOCKED_EVAL_SEED} --episodes {n}"
         base = f"eval avoidance --task {t} --checkpoint studio/checkpoints/{t} --obstacle {o} {where} {rhos}"
-        cmds.append((f"{t}_paper_avoid_{o}", f"{base} --modes none,noisy,clean,project --json"))
+        cmds.append((f"{t}_paper_avoid_{o}", f"{base} --modes none,noisy,clean,project{_margin4(t)} --json"))
         if t == "pour" and o in PAPER_LAST_STEP:
             cmds.append((f"{t}_paper_avoid_{o}_no_last_step", f"{base} --modes noisy,clean --no-last-step --json"))
     return cmds
