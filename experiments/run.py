@@ -492,6 +492,20 @@ def paper_way_human() -> list[tuple[str, str]]:
     return cmds
 
 
+# Issue 19's figures with pour's checkpoint as it runs now (no arm spheres, 5 cm margin): project
+# alone on section 10's 30 scenes of each pour setting (a side runs as it would alone, so the other
+# modes' rows stand), and issue 19's own kettle check on seeds 40-49 (slide rule).
+def project_now() -> list[tuple[str, str]]:
+    cmds = [(f"pour_project_now_{o}", f"eval avoidance --task pour --checkpoint studio/checkpoints/pour --obstacle {o} "
+                                      f"--placement blocked --seed {BLOCKED_EVAL_SEED} --episodes {PAPER_EPISODES} "
+                                      "--modes project --json")
+            for o in ("bottle", "box", "kettle", "phone")]
+    cmds.append(("pour_project_shown_kettle_now", "eval avoidance --task pour --checkpoint studio/checkpoints/pour "
+                                                  "--obstacle kettle --placement slide --seed 40 --episodes 10 "
+                                                  "--modes none,project --json"))
+    return cmds
+
+
 GROUPS = {
     "pour": lambda: task_group("pour", TASK_OBSTACLES["pour"]),
     "pour_generalisation": pour_generalisation,
@@ -531,6 +545,7 @@ GROUPS = {
     "project_margin5": project_margin5,
     "paper_way": paper_way,
     "paper_way_human": paper_way_human,
+    "project_now": project_now,
 }
 
 
