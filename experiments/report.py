@@ -689,7 +689,8 @@ def project_shown_table() -> str:
     found = False
     for t, name, optional in (("tape_to_drawer", "tape_to_drawer_project_shown_kettle", False),
                               ("pour", "pour_project_shown_kettle", False),
-                              ("pour, without the arm's spheres (its checkpoint now)", "pour_project_shown_kettle_no_arm", True)):
+                              ("pour, without the arm's spheres", "pour_project_shown_kettle_no_arm", True),
+                              ("pour, its checkpoint now (no spheres, 5 cm margin)", "pour_project_shown_kettle_now", True)):
         doc = load(name)
         if not doc:
             if not optional:
@@ -1018,6 +1019,38 @@ PAPER_WAY_MARGIN = (("pour_box_project_ablation", "pour with the box, the 30 sce
                     ("pour_kettle_project_margin_fresh", "pour with the kettle, fresh: the {n} listed scenes after its 30"))
 
 
+def project_now_table() -> str:
+    """Pour's project mode as its checkpoint runs now on section 10's scenes, and issue 19's
+    collision-free average over the eight settings with those rows in place of pour's."""
+    out = ["| obstacle | scenes | success | collision-free | success and collision-free | contact steps by part | "
+           "largest step, median (cm) |", "|---|---|---|---|---|---|---|"]
+    free: dict[tuple[str, str], tuple[int, int, int]] = {}
+    for t, o in PAPER_WAY:
+        doc = load(f"{t}_paper_avoid_{o}")
+        if doc and "project" in [r["mode"] for r in doc["per_episode"][0]]:
+            i = [r["mode"] for r in doc["per_episode"][0]].index("project")
+            recs = [e[i] for e in doc["per_episode"]]
+            free[t, o] = (sum(_ok(r) for r in recs), sum(r["collision_free"] for r in recs), len(recs))
+    found = False
+    for o in ("bottle", "box", "kettle", "phone"):
+        doc = load(f"pour_project_now_{o}")
+        if not doc:
+            continue
+        found = True
+        recs = [e[0] for e in doc["per_episode"]]
+        n, both = len(recs), sum(_ok(r) for r in recs)
+        free["pour", o] = (both, sum(r["collision_free"] for r in recs), n)
+        out.append(f"| {o} | {n} blocked | {rate_ci(sum(r['success'] for r in recs), n)} | "
+                   f"{rate_ci(sum(r['collision_free'] for r in recs), n)} | **{rate_ci(both, n)}** | {_contact_parts(recs)} | "
+                   f"{100 * _median([r['max_step'] for r in recs]):.1f} |")
+    if not found:
+        return "Not run (`python experiments/run.py project_now`)."
+    k, cf, n = (sum(v[i] for v in free.values()) for i in range(3))
+    out.append(f"\nWith these rows in place of section 10's pour rows, project over the {len(free)} settings: successful "
+               f"and collision-free {k} of {n} ({pct(k / n)}), collision-free {cf} of {n} ({pct(cf / n)}).")
+    return "\n".join(out)
+
+
 def paper_way_margin_table() -> str:
     out: list[str] = []
     for name, title in PAPER_WAY_MARGIN:
@@ -1090,6 +1123,7 @@ SECTIONS = {
     "paper_way": paper_way_table,
     "blocked_lists": blocked_lists_table,
     "paper_way_margin": paper_way_margin_table,
+    "project_now": project_now_table,
     "bench_environment_map": lambda: bench_before_after_table("bench_studio_environment_map"),
 }
 
