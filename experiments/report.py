@@ -487,10 +487,9 @@ def blocked_scenes_table() -> str:
           "\n|---|---|---|---|---|---|---|")
     for t, o, pl in rows:
         reasons = [r["reason"] for r in pl["rejected"]]
-        close = sum("at rest" in r for r in reasons)
-        clear = sum("does not touch" in r for r in reasons)
+        close, clear, other = _rejections(reasons)
         out.append(f"| {t} | {o} | {pl['tried']} | {len(pl['accepted'])} ({pct(len(pl['accepted']) / pl['tried'])}) | "
-              f"{close} | {clear} | {len(reasons) - close - clear} |")
+              f"{close} | {clear} | {other} |")
     out.append("")
     for t, o, pl in rows:
         scenes = ", ".join(f"{a['seed']} ({a['detour']})" for a in pl["accepted"])
@@ -614,13 +613,28 @@ def _median(values: list[float]) -> float:
     return 0.5 * (v[(len(v) - 1) // 2] + v[len(v) // 2]) if v else float("nan")
 
 
-def _contact_parts(recs: list[dict]) -> str:
-    """Contact steps by part summed over episode records, e.g. ``gripper 2, grasped 337``."""
+def _contact_parts(recs: list[dict], key: str = "collision_parts") -> str:
+    """Contact steps by part (or by phase: ``collision_phases``) summed over episode records,
+    e.g. ``gripper 2, grasped 337``."""
     parts: dict[str, int] = {}
     for r in recs:
-        for k, v in r["collision_parts"].items():
+        for k, v in r[key].items():
             parts[k] = parts.get(k, 0) + v
     return ", ".join(f"{k} {v}" for k, v in parts.items() if v) or "none"
+
+
+def _mode_records(doc: dict, mode: str) -> list[dict]:
+    """One mode's episode records of an avoidance document (its sides share the scenes)."""
+    i = [r["mode"] for r in doc["per_episode"][0]].index(mode)
+    return [ep[i] for ep in doc["per_episode"]]
+
+
+def _rejections(reasons: list[str]) -> tuple[int, int, int]:
+    """Rejected blocked-path verdicts by reason: too close to a target at rest, the expert's path
+    clear of the obstacle, no clean detour (the rest)."""
+    close = sum("at rest" in r for r in reasons)
+    clear = sum("does not touch" in r for r in reasons)
+    return close, clear, len(reasons) - close - clear
 
 
 def project_table() -> str:
@@ -917,13 +931,7 @@ def _ok(r: dict) -> bool:
 
 
 def _phases(recs: list[dict]) -> str:
-    if not all("collision_phases" in r for r in recs):
-        return "-"
-    total: dict[str, int] = {}
-    for r in recs:
-        for k, v in r["collision_phases"].items():
-            total[k] = total.get(k, 0) + v
-    return ", ".join(f"{k} {v}" for k, v in total.items() if v) or "none"
+    return _contact_parts(recs, "collision_phases") if all("collision_phases" in r for r in recs) else "-"
 
 
 def _clearance_cm(recs: list[dict]) -> str:
@@ -988,8 +996,7 @@ def paper_way_table() -> str:
         if not (with_last and without):
             continue
         for m in ("noisy", "clean"):
-            a = [ep[[r["mode"] for r in with_last["per_episode"][0]].index(m)] for ep in with_last["per_episode"]]
-            b = [ep[[r["mode"] for r in without["per_episode"][0]].index(m)] for ep in without["per_episode"]]
+            a, b = _mode_records(with_last, m), _mode_records(without, m)
             rows.append(f"| {o} | {m} | {rate_ci(sum(map(_ok, a)), len(a))} | **{rate_ci(sum(map(_ok, b)), len(b))}** | "
                         f"{rate_ci(sum(r['collision_free'] for r in b), len(b))} | {PAPER_NO_LAST[m][o]}% | "
                         f"{sum(r['collision_steps'] for r in a)} / {sum(r['collision_steps'] for r in b)} |")
@@ -1028,8 +1035,7 @@ def project_now_table() -> str:
     for t, o in PAPER_WAY:
         doc = load(f"{t}_paper_avoid_{o}")
         if doc and "project" in [r["mode"] for r in doc["per_episode"][0]]:
-            i = [r["mode"] for r in doc["per_episode"][0]].index("project")
-            recs = [e[i] for e in doc["per_episode"]]
+            recs = _mode_records(doc, "project")
             free[t, o] = (sum(_ok(r) for r in recs), sum(r["collision_free"] for r in recs), len(recs))
     found = False
     for o in ("bottle", "box", "kettle", "phone"):
@@ -1070,12 +1076,11 @@ def blocked_lists_table() -> str:
         doc = json.loads(path.read_text())
         scenes = doc["scenes"]
         reasons = [v["reason"] or "" for v in scenes if not v["accepted"]]
-        close = sum("at rest" in r for r in reasons)
-        clear = sum("does not touch" in r for r in reasons)
+        close, clear, other = _rejections(reasons)
         seeds = [v["seed"] for v in scenes]
         ok = len(doc["accepted"])
         out.append(f"| {doc['task']} | {doc['obstacle']} | {len(scenes)} ({min(seeds)}-{max(seeds)}) | {ok} ({pct(ok / len(scenes))}) | "
-                   f"{close} | {clear} | {len(reasons) - close - clear} |")
+                   f"{close} | {clear} | {other} |")
     return "\n".join(out)
 
 
