@@ -236,7 +236,7 @@ BLOCKED_EVAL_SEED = 40
 BLOCKED_SETTINGS = {"pour": ("bottle",), "brush": ("kettle",)}  # the two settings measured so far
 # Two runs trained side by side, one thread each; 60 epochs (about 2,200 optimiser steps on
 # pour's 40 episodes) where the shipped runs had 80, to fit the two in an hour here.
-HUMAN_EPOCHS = {"pour": 60, "brush": 60}
+HUMAN_EPOCHS = {"pour": 60, "brush": 60, "tape_to_drawer": 60}
 # Calibration obstacles and accepted scenes per obstacle from seed 500: the kettle fits no pour
 # scene of seeds 500-511 under the rule (0 of 12), so pour calibrates on the bottle alone.
 BLOCKED_CALIBRATION = {"pour": ("bottle", 4), "brush": ("bottle,kettle", 2)}
@@ -466,29 +466,38 @@ def paper_way() -> list[tuple[str, str]]:
     return cmds
 
 
-# The same measurement of brush's human-style policy (section 8's recipe, trained again: runs/ was
-# not kept), at its own calibrated rho and the shipped checkpoint's 5 cm project margin: does the
-# spread of human-style demonstrations let the paper's guidance act on these scenes?
-def paper_way_human() -> list[tuple[str, str]]:
-    run, store = "runs/train/brush_human", "runs/demos/brush_human.zarr"
+# The same measurement of a human-style policy (section 8's recipe, trained again: runs/ was not
+# kept), at its own calibrated rho and a 5 cm project margin: does the spread of human-style
+# demonstrations let the paper's guidance act on these scenes? Brush first; tape_to_drawer's
+# demonstrations were collected in section 8 and never trained on. Calibration obstacles and
+# placements are paper_way's (tape_to_drawer's kettle has no blocked scene: slide_clear).
+def paper_way_human(task: str = "brush") -> list[tuple[str, str]]:
+    run, store = f"runs/train/{task}_human", f"runs/demos/{task}_human.zarr"
     c = f"{run}/checkpoint"
     cmds = [
-        ("collect_brush_human_retrain", f"demos collect --task brush --episodes 40 --seed 1000 --out {store} --style human "
-                                        "--no-progress --json"),
-        ("train_brush_human_retrain", " ".join(f"train --task brush --demos {store} --out {run} --epochs {HUMAN_EPOCHS['brush']} "
-                                               f"--prediction sample {TRAIN_1}".split())),
-        ("brush_human_retrain_success", f"eval success --task brush --checkpoint {c} --episodes {EVAL_EPISODES} --json"),
-        ("brush_human_paper_calibrate", f"eval calibrate --task brush --checkpoint {c} --obstacles bottle,kettle "
-                                        f"--placement blocked --seed 2000 --episodes 6 --modes noisy,clean --rhos {RHO_GRID} --json"),
+        (f"collect_{task}_human_retrain", f"demos collect --task {task} --episodes 40 --seed 1000 --out {store} "
+                                          "--style human --no-progress --json"),
+        (f"train_{task}_human_retrain", " ".join(f"train --task {task} --demos {store} --out {run} "
+                                                 f"--epochs {HUMAN_EPOCHS[task]} --prediction sample {TRAIN_1}".split())),
+        (f"{task}_human_retrain_success", f"eval success --task {task} --checkpoint {c} --episodes {EVAL_EPISODES} --json"),
+        (f"{task}_human_paper_calibrate", f"eval calibrate --task {task} --checkpoint {c} "
+                                          f"--obstacles {PAPER_CALIBRATION[task]} --placement blocked --seed 2000 "
+                                          f"--episodes 6 --modes noisy,clean --rhos {RHO_GRID} --json"),
     ]
-    calib = OUT / "brush_human_paper_calibrate.json"
+    calib = OUT / f"{task}_human_paper_calibrate.json"
     if calib.exists():
         rho = json.loads(calib.read_text())["rho"]
-        cmds += [(f"brush_human_paper_avoid_{o}", f"eval avoidance --task brush --checkpoint {c} --obstacle {o} --placement blocked "
-                                                  f"--seed {BLOCKED_EVAL_SEED} --episodes {PAPER_EPISODES} "
-                                                  f"--rho noisy={rho['noisy']:g},clean={rho['clean']:g} --margin 0.05 "
-                                                  "--modes none,noisy,clean,project --json")
-                 for o in ("bottle", "kettle")]
+        for t, o in PAPER_SETTINGS:
+            if t != task:
+                continue
+            if t == "tape_to_drawer" and o == "kettle":
+                where = f"--placement slide_clear --seed 0 --episodes {PAPER_EPISODES}"
+            else:
+                where = f"--placement blocked --seed {BLOCKED_EVAL_SEED} --episodes {PAPER_EPISODES}"
+            cmds.append((f"{task}_human_paper_avoid_{o}",
+                         f"eval avoidance --task {task} --checkpoint {c} --obstacle {o} {where} "
+                         f"--rho noisy={rho['noisy']:g},clean={rho['clean']:g} --margin 0.05 "
+                         "--modes none,noisy,clean,project --json"))
     return cmds
 
 
@@ -545,6 +554,7 @@ GROUPS = {
     "project_margin5": project_margin5,
     "paper_way": paper_way,
     "paper_way_human": paper_way_human,
+    "paper_way_human_tape": lambda: paper_way_human("tape_to_drawer"),
     "project_now": project_now,
 }
 
