@@ -56,6 +56,7 @@ def test_sim_expert_reports_per_seed():
         (("sim", "scene", "--json"), "--task"),
         (("sim", "scene", "--task", "pour", "--seed", "-1", "--json"), "non-negative integer"),
         (("bench", "sim", "--seeds", "0", "--json"), "integer >= 1"),
+        (("bench", "studio", "--speed", "-1", "--no-page", "--json"), "--speed must be 0 (as fast as possible)"),
     ],
 )
 def test_bad_input_exits_2_with_a_json_error(args, message, capsys, monkeypatch):

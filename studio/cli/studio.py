@@ -12,6 +12,7 @@ updates per second, together with the policy's inferences in the same window.
 from __future__ import annotations
 
 import argparse
+import math
 from typing import Any
 
 from studio.cli import CliError, add_backend_flag, add_json_flag, add_side_processes_flag, emit, side_processes
@@ -87,9 +88,10 @@ COUNTER_JS = """
 
 
 def measure_page_updates(url: str | None, studio: Any, seconds: float, *, warmup: float = 4.0,
-                         viewport: tuple[int, int] = (1280, 800)) -> dict[str, Any]:
+                         viewport: tuple[int, int] = (1280, 800), speed: float = 1.0) -> dict[str, Any]:
     """Open ``url`` in headless Chromium and count scene messages per second received by the
-    page, beside the loop's own figures; ``url=None``: the loop's figures with no page open."""
+    page, beside the loop's own figures; ``url=None``: the loop's figures with no page open.
+    ``speed``: the runner's (1 real time, 0 as fast as possible)."""
     import contextlib
     import time
 
@@ -108,6 +110,7 @@ def measure_page_updates(url: str | None, studio: Any, seconds: float, *, warmup
             page.wait_for_function("[...window.__viserNodes].some((n) => n.startsWith('/side0/robot/'))",
                                    timeout=120_000)
         studio.runner.auto_reset = True  # a finished episode moves on to the next seed
+        studio.runner.speed = speed
         studio.runner.start()
         time.sleep(warmup)
         f0, b0, r0, d0 = page.evaluate(counters) if page else (0, 0, 0, 0)
@@ -144,18 +147,20 @@ def _bench(args: argparse.Namespace) -> int:
         raise CliError(f"the benchmark needs Debian's Chromium at {CHROMIUM} (apt-get install chromium)")
     if args.seconds <= 0:
         raise CliError(f"--seconds must be positive, got {args.seconds}")
+    if not (args.speed >= 0 and math.isfinite(args.speed)):
+        raise CliError(f"--speed must be 0 (as fast as possible) or a positive factor of real time, got {args.speed}")
     studio = Studio(args.task, port=free_port(), api_port=free_port(), teleop=False, scene_hz=args.scene_hz, quiet=True,
                     backend=args.backend, side_processes=side_processes(args.side_processes),
                     environment_map=_environment_map(args.environment_map))
     try:
         studio.start_background()
         result = measure_page_updates(studio.viewer_url if args.page else None, studio, args.seconds,
-                                      viewport=(args.width, args.height))
+                                      viewport=(args.width, args.height), speed=args.speed)
         result.update({
             "task": args.task, "viewport": [args.width, args.height] if args.page else None, "target_updates_per_s": 20,
             "meets_target": result["page_updates_per_s"] >= 20 if args.page else None,
             "policy": studio.state.source.label, "guidance": studio.state.guidance.to_dict(),
-            "sides": 2, "denoising_animation": True, "machine": f"{platform.machine()}, {os.cpu_count()} CPUs",
+            "sides": 2, "denoising_animation": True, "speed": args.speed, "machine": f"{platform.machine()}, {os.cpu_count()} CPUs",
             "runner_real_time_factor": round(studio.runner.real_time_factor, 3), "backend": studio.state.loop.backend,
             "side_processes": studio.state.side_processes, "environment_map": args.environment_map,
             "server_scene_hz_setting": args.scene_hz, "server_update_ms": round(studio.scene.update_ms, 2),
@@ -207,6 +212,10 @@ def register(commands: Any, bench: Any) -> None:
     b.add_argument("--scene-hz", type=float, default=30.0, help="the studio's scene update rate")
     b.add_argument("--width", type=int, default=1280, help="browser viewport width (px)")
     b.add_argument("--height", type=int, default=800, help="browser viewport height (px)")
+    b.add_argument("--speed", type=float, default=1.0,
+                   help="the runner's speed, as the studio's Speed menu sets it: 1 real time (default; a step "
+                        "without an inference waits out its 100 ms, so the factor stays at or under 1), 0 as "
+                        "fast as possible (what the loop can sustain)")
     add_backend_flag(b)
     add_side_processes_flag(b)
     add_environment_map_flag(b)

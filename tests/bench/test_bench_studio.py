@@ -66,6 +66,45 @@ def test_bench_studio_side_processes() -> None:
         (ROOT / "docs" / "results" / "bench_studio_side_processes.json").write_text(json.dumps(doc, indent=1) + "\n")
 
 
+def test_bench_studio_speed() -> None:
+    """What the loop sustains (issue 22's real-time factor): the runner at real time (speed 1,
+    the studio's default, where a step without an inference waits out its 100 ms) and as fast
+    as possible (speed 0), with the page open and without, each pair in the order 1, 0, 0, 1;
+    written to docs/results/bench_studio_speed.json when ``LAN_O3DP_BENCH_WRITE=1``."""
+    import os
+    import platform
+    import statistics
+
+    rows = []
+    for page in (True, False):
+        for speed in ("1", "0", "0", "1"):
+            cmd = [sys.executable, "-m", "studio", "bench", "studio", "--json", "--seconds", "20", "--speed", speed]
+            out = subprocess.run(cmd + ([] if page else ["--no-page"]), cwd=ROOT, capture_output=True, text=True,
+                                 timeout=900)
+            assert out.returncode == 0, out.stderr[-2000:]
+            doc = json.loads(out.stdout)
+            assert doc["speed"] == float(speed) and doc["page"] is page
+            assert doc["inferences"] >= 1, "no inference ran during the measurement"
+            rows.append({k: doc[k] for k in ("page", "speed", "control_steps_per_s_per_side", "real_time_factor",
+                                             "page_updates_per_s", "page_frames_drawn_per_s", "inference_ms",
+                                             "physics_ms_per_step", "render_ms_per_step", "policy", "backend",
+                                             "side_processes")})
+    summary = []
+    for page in (True, False):
+        rtf = {s: statistics.median(r["real_time_factor"] for r in rows if r["page"] is page and r["speed"] == s)
+               for s in (1.0, 0.0)}
+        ups = statistics.median(r["page_updates_per_s"] for r in rows if r["page"] is page) if page else None
+        summary.append({"page": page, "real_time_factor_speed_1": rtf[1.0], "real_time_factor_speed_0": rtf[0.0],
+                        "page_updates_per_s": ups})
+        print(f"page {'open' if page else 'closed'}: real-time factor {rtf[1.0]} at real time, {rtf[0.0]} as fast "
+              f"as possible (target >= 1.5; medians of two)")
+    if os.environ.get("LAN_O3DP_BENCH_WRITE") == "1":
+        doc = {"command": "lan-o3dp bench studio --json --seconds 20 --speed 1|0 [--no-page]",
+               "order": "per page setting: 1, 0, 0, 1", "machine": f"{platform.machine()}, {os.cpu_count()} CPUs",
+               "summary": summary, "rows": rows}
+        (ROOT / "docs" / "results" / "bench_studio_speed.json").write_text(json.dumps(doc, indent=1) + "\n")
+
+
 def test_bench_studio_idle_cpu() -> None:
     """An idle studio (started, warm, no viewer connected, nothing running) uses under 5% of a
     core (issue 22), counting its side process; written to docs/results/bench_studio_idle.json
