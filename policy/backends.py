@@ -26,7 +26,10 @@ from torch import nn
 
 from .diffusion import DiffusionPolicyModel, FusedLoop
 
-BACKENDS = ("torch", "onnx", "onnx-loop", "openvino-loop")
+# openvino-loop-bf16: openvino-loop at bf16 (a CPU with AVX-512 BF16 or AMX runs it natively);
+# its plans differ from f32's by millimetres (tests/test_policy_backend.py bounds it), so it is
+# chosen by name, never by auto.
+BACKENDS = ("torch", "onnx", "onnx-loop", "openvino-loop", "openvino-loop-bf16")
 
 
 class _DdimStep(nn.Module):
@@ -313,4 +316,6 @@ def make_denoiser(model: DiffusionPolicyModel, backend: str, *, threads: int | N
         return OnnxDenoiser(model, threads=threads, spinning=spinning, loop=backend == "onnx-loop")
     if backend == "openvino-loop":
         return OpenVinoDenoiser(model, threads=threads, precision=precision)
+    if backend == "openvino-loop-bf16":
+        return OpenVinoDenoiser(model, threads=threads, precision="bf16")
     raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")

@@ -68,6 +68,9 @@ def _held_offsets(batch: int, n: int = 64) -> np.ndarray:
     return np.repeat(pts[None], batch, axis=0)
 
 
+# The backends timed by name; bf16 is timed as a setting of openvino-loop (LOOP_VARIANTS).
+TIMED_BACKENDS = tuple(b for b in BACKENDS if b != "openvino-loop-bf16")
+
 # The one-graph backends' other settings. They and the one-graph backends at their defaults are
 # timed on the rows a backend can change: the unguided ones (the whole loop in one call), noisy
 # and the cheap gradient with the paper's cost (per-step calls); the exact gradient runs the
@@ -96,7 +99,7 @@ def _openvino_missing() -> str | None:
 
 
 def bench_policy(*, preset: str = "default", threads: int = 2, repeats_ddim: int = 20, repeats_ddpm: int = 5,
-                 backends: tuple[str, ...] = BACKENDS, schedulers: tuple[str, ...] = ("ddpm", "ddim"),
+                 backends: tuple[str, ...] = TIMED_BACKENDS, schedulers: tuple[str, ...] = ("ddpm", "ddim"),
                  spinning: tuple[bool, ...] = (True,)) -> dict[str, Any]:
     """Latency of one inference: ``{"threads", "model": {...}, "results": [rows]}`` (ms).
 

@@ -48,7 +48,7 @@ def add_json_flag(parser: argparse.ArgumentParser) -> None:
 
 # The closed loop's denoisers (policy.BACKENDS, spelled out so parsing a command imports no torch;
 # a test keeps the two equal).
-BACKEND_CHOICES = ("auto", "torch", "onnx", "onnx-loop", "openvino-loop")
+BACKEND_CHOICES = ("auto", "torch", "onnx", "onnx-loop", "openvino-loop", "openvino-loop-bf16")
 
 
 def add_backend_flag(parser: argparse.ArgumentParser) -> None:
@@ -56,7 +56,9 @@ def add_backend_flag(parser: argparse.ArgumentParser) -> None:
                         help="the closed loop's denoiser: auto (ONNX Runtime when it imports, else torch), torch, "
                              "onnx (one runtime call a denoising step), onnx-loop or openvino-loop (every unguided "
                              "step in one call; openvino-loop is the fastest measured, docs/results.md section 7, "
-                             "and compiles for about 10 s at start); exact gradients run torch whatever this says")
+                             "and compiles for about 10 s at start), openvino-loop-bf16 (the same at bf16: faster "
+                             "where the CPU has AVX-512 BF16 or AMX, plans within millimetres of f32's); exact "
+                             "gradients run torch whatever this says")
 
 
 def add_side_processes_flag(parser: argparse.ArgumentParser) -> None:

@@ -11,16 +11,19 @@ from studio.cli import CliError, add_json_flag, emit
 
 
 def _bench_policy(args: argparse.Namespace) -> int:
-    from policy.backends import BACKENDS
+    from policy.benchmark import TIMED_BACKENDS as timed
     from policy.benchmark import bench_policy
     from policy.config import UNET_PRESETS
 
     if args.preset not in UNET_PRESETS:
         raise CliError(f"no U-Net preset {args.preset!r}; presets are {sorted(UNET_PRESETS)}")
-    backends = tuple(args.backends.split(",")) if args.backends else BACKENDS
-    unknown = [b for b in backends if b not in BACKENDS]
+    backends = tuple(args.backends.split(",")) if args.backends else timed
+    if "openvino-loop-bf16" in backends:
+        raise CliError("the benchmark times bf16 as a setting of openvino-loop (its rows say \"precision\": "
+                       "\"bf16\"); name openvino-loop in --backends")
+    unknown = [b for b in backends if b not in timed]
     if unknown:
-        raise CliError(f"unknown backend(s) {unknown}; backends are {list(BACKENDS)}")
+        raise CliError(f"unknown backend(s) {unknown}; backends are {list(timed)}")
     if args.repeats < 1 or args.threads < 1:
         raise CliError(f"--repeats and --threads must be >= 1, got {args.repeats} and {args.threads}")
     schedulers = tuple(args.schedulers.split(","))
@@ -74,7 +77,7 @@ def register(commands: Any, bench: Any) -> None:
     p.add_argument("--preset", default="default", help="U-Net preset (default: default)")
     p.add_argument("--threads", type=int, default=2, help="CPU threads for torch and ONNX Runtime")
     p.add_argument("--repeats", type=int, default=20, help="timed repeats per DDIM row (DDPM rows: a quarter)")
-    p.add_argument("--backends", default="", help="comma-separated subset of torch,onnx,onnx-loop,openvino-loop (default: all)")
+    p.add_argument("--backends", default="", help="comma-separated subset of torch,onnx,onnx-loop,openvino-loop (default: all; bf16 is timed as an openvino-loop setting)")
     p.add_argument("--schedulers", default="ddpm,ddim", help="rows for DDPM-100 and/or DDIM-16 (default: both)")
     p.add_argument("--onnx-spinning", default="on",
                    help="ONNX Runtime's thread spinning for the onnx rows: on (the backend's default), off, or off,on")
