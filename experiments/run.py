@@ -515,6 +515,19 @@ def project_now() -> list[tuple[str, str]]:
     return cmds
 
 
+# Issue 22: bf16 (openvino-loop-bf16) against f32 (the per-step onnx backend, auto's choice) in the
+# closed loop: pour's success without an obstacle, and its project mode on section 10's bottle scenes.
+def bf16() -> list[tuple[str, str]]:
+    cmds = []
+    for backend, tag in (("onnx", "f32"), ("openvino-loop-bf16", "bf16")):
+        cmds += [(f"pour_success_{tag}", f"eval success --task pour --checkpoint studio/checkpoints/pour "
+                                         f"--episodes {EVAL_EPISODES} --backend {backend} --json"),
+                 (f"pour_project_bottle_{tag}", f"eval avoidance --task pour --checkpoint studio/checkpoints/pour "
+                                                f"--obstacle bottle --placement blocked --seed {BLOCKED_EVAL_SEED} "
+                                                f"--episodes {PAPER_EPISODES} --modes project --backend {backend} --json")]
+    return cmds
+
+
 GROUPS = {
     "pour": lambda: task_group("pour", TASK_OBSTACLES["pour"]),
     "pour_generalisation": pour_generalisation,
@@ -556,6 +569,7 @@ GROUPS = {
     "paper_way_human": paper_way_human,
     "paper_way_human_tape": lambda: paper_way_human("tape_to_drawer"),
     "project_now": project_now,
+    "bf16": bf16,
 }
 
 
