@@ -139,6 +139,16 @@ class SampleResult:
 
 
 @dataclass
+class _GraphRows:
+    """The members guided by the exact gradient at one step (``rows``, indices into the batch):
+    their inputs ``a_in`` and clean estimates ``x0``, joined by the torch network's graph."""
+
+    rows: torch.Tensor
+    a_in: torch.Tensor
+    x0: torch.Tensor
+
+
+@dataclass
 class _Members:
     """The batch members' guidance of one :meth:`DiffusionPolicyModel.sample` call, as tensors.
 
@@ -403,14 +413,13 @@ class DiffusionPolicyModel(nn.Module):
             if cancel is not None and cancel():
                 raise InferenceCancelled(f"cancelled before denoising step {i} of {len(timesteps)}")
             guided = torch.tensor([p.guides_step(i, len(timesteps)) for p in m.params])
-            need_graph = bool((guided & m.exact).any())
+            graph = guided & m.exact
             t_batch = torch.full((b,), t, dtype=torch.long)
-            # 1. predict (with the network's graph when an exact-gradient member is guided now)
-            a_in = a_k.detach().requires_grad_(True) if need_graph else a_k
-            with torch.set_grad_enabled(need_graph):
-                out = (self.unet if need_graph else net)(a_in, t_batch, cond)
-                # the scheduler forms its own estimate: ours only feeds guidance and history
-                x0 = self.clean_estimate(a_in, out, t) if bool(guided.any()) or return_history else None
+            # 1. predict; the members guided by the exact gradient now through the torch network
+            # with its graph, the others through the backend without one
+            out, graph_rows = self._predict(net, a_k, t_batch, cond, graph, t)
+            # the scheduler forms its own estimate: ours only feeds guidance and history
+            x0 = self.clean_estimate(a_k, out, t) if bool(guided.any()) or return_history else None
             # 2. the clean estimate in world units, and what the cost measures on it (the held
             # points' world offsets and C_ob), once for the gradient and the history
             x0_world = norm.unnormalize(x0.detach()) if x0 is not None else None
@@ -423,7 +432,7 @@ class DiffusionPolicyModel(nn.Module):
                 a_prev = scheduler.step(out.detach(), t, a_k.detach(), generator=gens).prev_sample
             # 4. guide: a world displacement of -rho * g per waypoint
             if bool(guided.any()):
-                g = self._guidance_gradient(m, guided, a_k, x0, x0_world, a_in if need_graph else None, t, on_clean)
+                g = self._guidance_gradient(m, guided, a_k, x0, x0_world, graph_rows, t, on_clean)
                 g = clip_per_waypoint(g, m.clip) * (m.rho * guided.to(g.dtype))[:, None, None]
                 a_prev = a_prev - g / norm.half_range
             if return_history:
@@ -431,6 +440,29 @@ class DiffusionPolicyModel(nn.Module):
                 hist.append((norm.unnormalize(a_k.detach()).numpy(), x0_world.numpy(), cost, guided.numpy()))
             a_k = a_prev.detach()
         return a_k, hist
+
+    def _predict(self, net: Any, a_k: torch.Tensor, t_batch: torch.Tensor, cond: torch.Tensor, graph: torch.Tensor,
+                 t: int) -> tuple[torch.Tensor, "_GraphRows | None"]:
+        """The network's output for every member (detached), and for the members in ``graph``
+        (those guided by the exact gradient at this step) their inputs and clean estimates with
+        the torch network's graph. The others run ``net`` without one: a member that needs no
+        gradient neither waits for the slower torch network nor widens its backward pass."""
+        if not bool(graph.any()):
+            with torch.no_grad():
+                return net(a_k, t_batch, cond), None
+        rows = graph.nonzero().squeeze(1)
+        a_in = a_k[rows].detach().requires_grad_(True)
+        with torch.enable_grad():
+            out_rows = self.unet(a_in, t_batch[rows], cond[rows])
+            x0 = self.clean_estimate(a_in, out_rows, t)
+        if bool(graph.all()):
+            return out_rows.detach(), _GraphRows(rows, a_in, x0)
+        rest = (~graph).nonzero().squeeze(1)
+        out = torch.empty_like(a_k)
+        with torch.no_grad():
+            out[rest] = net(a_k[rest], t_batch[rest], cond[rest])
+        out[rows] = out_rows.detach()
+        return out, _GraphRows(rows, a_in, x0)
 
     def _project(self, actions: np.ndarray, m: "_Members", arm: ArmSpheres | None, sides: Sequence[Any] | None,
                  anchors: np.ndarray | None) -> tuple[np.ndarray, list[Projection | None]]:
@@ -459,7 +491,7 @@ class DiffusionPolicyModel(nn.Module):
         a_k: torch.Tensor,
         x0: torch.Tensor,
         x0_world: torch.Tensor,
-        a_in: torch.Tensor | None,
+        graph_rows: "_GraphRows | None",
         t: int,
         on_clean: tuple[torch.Tensor | None, torch.Tensor] | None,
     ) -> torch.Tensor:
@@ -467,7 +499,8 @@ class DiffusionPolicyModel(nn.Module):
 
         noisy: D on A_k itself (J = I). clean/cheap: D on A_0|k with the network's Jacobian
         skipped (1/sqrt(abar_k) for epsilon, identity for sample). clean/exact: autograd
-        through the network (``a_in`` holds its graph); the world-frame gradient is
+        through the network (``graph_rows``: those members' inputs and clean estimates, with the
+        graph of :meth:`_predict`); the world-frame gradient is
         ``s^-1 J^T s dD/da`` (s = half-range), kept on the position dimensions (the rotation and
         gripper ones stay zero in every mode). The held points are turned by each waypoint's own
         rotation on the trajectory the cost is measured on, and ``per_waypoint`` members take each
@@ -494,13 +527,14 @@ class DiffusionPolicyModel(nn.Module):
                     factor = 1.0 / float(self.train_scheduler.alphas_cumprod[t].sqrt())
                 g[..., :3] = torch.where(cheap[:, None, None], g_clean * factor, g[..., :3])
             if bool(exact.any()):
-                v = torch.zeros_like(a_k)
-                v[..., :3] = g_clean * s[:3] * exact.to(v.dtype)[:, None, None]  # dD/dA_0|k, normalised
-                (vjp,) = torch.autograd.grad(x0, a_in, grad_outputs=v)
+                rows = graph_rows.rows
+                v = torch.zeros_like(graph_rows.a_in)
+                v[..., :3] = g_clean[rows] * s[:3]  # dD/dA_0|k, normalised
+                (vjp,) = torch.autograd.grad(graph_rows.x0, graph_rows.a_in, grad_outputs=v)
                 # Positions only: the cost is a distance in metres, and the step divides by s
                 # again, so a rotation or gripper component would weigh 1/s^2 (650x a position
                 # one for pour's narrowest rotation dimension) and turn the hand instead.
-                g[..., :3] = torch.where(exact[:, None, None], vjp[..., :3] / s[:3], g[..., :3])
+                g[rows, :, :3] = vjp[..., :3] / s[:3]
         return g
 
     def _members(self, guidance: Any, b: int, c_ob: Any, carried: Any, cloud: Any) -> "_Members":

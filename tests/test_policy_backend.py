@@ -116,6 +116,26 @@ def test_a_member_guided_during_denoising_keeps_the_per_step_path(model_and_back
     np.testing.assert_allclose(out.actions, ref.actions, atol=1e-4)
 
 
+@pytest.mark.parametrize("backend", ["torch", "onnx"])
+def test_an_exact_member_beside_an_unguided_one_samples_as_each_alone(model_and_backend, backend) -> None:
+    """Only the exact-gradient member runs the torch network with a graph; its neighbour in the
+    batch runs the backend. Each comes out as it would in a batch of its own."""
+    model, onnx = model_and_backend
+    denoiser = onnx if backend == "onnx" else None
+    eps = make_episodes()
+    obs = obs_batch(eps)
+    c_ob = np.array([0.5, 0.0, 0.1])
+    exact = GuidanceParams(mode="clean", grad="exact", rho=0.02, q_star=10.0, steps=8)
+    none = GuidanceParams(mode="none", steps=8)
+    both = model.sample(obs, guidance=[exact, none], c_ob=c_ob, seed=[4, 5], denoiser=denoiser)
+    for i, (g, seed) in enumerate(((exact, 4), (none, 5))):
+        alone = model.sample({k: v[i:i + 1] for k, v in obs.items()}, guidance=g, c_ob=c_ob, seed=seed, denoiser=denoiser)
+        np.testing.assert_allclose(both.actions[i], alone.actions[0], atol=1e-4)
+    unguided = model.sample(obs, guidance=[none, none], c_ob=c_ob, seed=[4, 5], denoiser=denoiser)
+    assert np.abs(both.actions[0] - unguided.actions[0]).max() > 1e-3  # the exact member was pushed
+    np.testing.assert_allclose(both.actions[1], unguided.actions[1], atol=1e-4)
+
+
 def test_ddpm_and_the_per_step_onnx_backend_keep_the_per_step_path(model_and_backend, loop_backends) -> None:
     model, per_step = model_and_backend
     ddpm = GuidanceParams(mode="none", scheduler="ddpm", steps=10)
