@@ -16,6 +16,7 @@ the per-step path otherwise.
 from __future__ import annotations
 
 import io
+import threading
 import warnings
 from typing import Callable
 
@@ -100,11 +101,16 @@ def ddim_coefficients(model: DiffusionPolicyModel, steps: int) -> tuple[list[int
     return timesteps, torch.stack(rows).numpy()
 
 
+_EXPORT_LOCK = threading.Lock()
+
+
 def _export(module: nn.Module, args: tuple[torch.Tensor, ...], inputs: list[str], outputs: list[str],
             batched: dict[str, int]) -> bytes:
     """``module`` as ONNX bytes, with the batch axis of each name in ``batched`` dynamic."""
     buffer = io.BytesIO()
-    with warnings.catch_warnings(), torch.no_grad():
+    # torch's exporter keeps global state: two threads exporting at once (the studio's warm-up
+    # and its first inference) fail with "GLOBALS.in_onnx_export must be False".
+    with _EXPORT_LOCK, warnings.catch_warnings(), torch.no_grad():
         warnings.simplefilter("ignore")
         torch.onnx.export(module.eval(), args, buffer, input_names=inputs, output_names=outputs,
                           dynamic_axes={name: {axis: "B"} for name, axis in batched.items()},
@@ -225,6 +231,7 @@ class OnnxDenoiser:
         self._model = model
         self._loop = loop
         self._loops: dict[int, Callable] = {}
+        self._loops_lock = threading.Lock()
         self.options = ort.SessionOptions()
         self.options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         if threads is not None:
@@ -249,6 +256,10 @@ class OnnxDenoiser:
         or None where this backend has none (no ``loop``, or a scheduler other than DDIM)."""
         if not self._loop or scheduler != "ddim":
             return None
+        with self._loops_lock:  # a second caller waits for the first one's build
+            return self._fused(steps)
+
+    def _fused(self, steps: int) -> FusedLoop:
         if steps not in self._loops:
             session = self._session(_loop_onnx(self._model, steps))
 
@@ -280,6 +291,7 @@ class OpenVinoDenoiser:
         if threads is not None:
             self._config["INFERENCE_NUM_THREADS"] = threads
         self._loops: dict[int, Callable] = {}
+        self._loops_lock = threading.Lock()
         self._unet = self._compile(_unet_onnx(model))
 
     def _compile(self, graph: bytes):
@@ -295,6 +307,10 @@ class OpenVinoDenoiser:
         """As :meth:`OnnxDenoiser.fused_loop`."""
         if scheduler != "ddim":
             return None
+        with self._loops_lock:
+            return self._fused(steps)
+
+    def _fused(self, steps: int) -> FusedLoop:
         if steps not in self._loops:
             request = self._compile(_loop_onnx(self._model, steps))
 
@@ -319,3 +335,41 @@ def make_denoiser(model: DiffusionPolicyModel, backend: str, *, threads: int | N
     if backend == "openvino-loop-bf16":
         return OpenVinoDenoiser(model, threads=threads, precision="bf16")
     raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+
+
+# The f32 backends the studio's ``auto`` chooses between (their samples agree within 1e-4).
+FASTEST_CANDIDATES = ("onnx", "openvino-loop")
+
+
+def fastest_backend(model: DiffusionPolicyModel, *, batch: int, threads: int | None = None, repeats: int = 20,
+                    candidates: tuple[str, ...] = FASTEST_CANDIDATES) -> tuple[str, dict[str, float]]:
+    """The candidate whose U-Net forward at ``batch`` is fastest on this machine, and every
+    candidate's median ms (a candidate that does not import is left out).
+
+    A DDIM inference is the forward run once per denoising step, so the forward orders the
+    backends as the inference does; it takes a second or two, where compiling OpenVINO's
+    one-call loop would take about ten. Falls back to ``torch`` when no candidate builds."""
+    import time
+
+    cfg = model.config
+    gen = torch.Generator().manual_seed(0)
+    sample = torch.randn((batch, cfg.horizon, cfg.action_dim), generator=gen)
+    cond = torch.randn((batch, cfg.global_cond_dim), generator=gen)
+    timestep = torch.full((batch,), cfg.num_train_timesteps // 2, dtype=torch.long)
+    timings: dict[str, float] = {}
+    for name in candidates:
+        try:
+            denoiser = make_denoiser(model, name, threads=threads, spinning=False)
+        except ImportError:
+            continue
+        for _ in range(3):
+            denoiser(sample, timestep, cond)
+        seconds = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            denoiser(sample, timestep, cond)
+            seconds.append(time.perf_counter() - t0)
+        timings[name] = round(1000 * float(np.median(seconds)), 3)
+    if not timings:
+        return "torch", timings
+    return min(timings, key=timings.get), timings

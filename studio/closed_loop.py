@@ -295,6 +295,14 @@ class ClosedLoop:
         # the loop stays as it was (the studio's reset and pause set it).
         self.cancel: Any = None
 
+    def warm_up(self) -> None:
+        """Build the backend's one-call DDIM loop for the sides' schedule now (OpenVINO compiles
+        it in about 10 s for the pour policy), so the first inference does not wait for it."""
+        fused = getattr(self._denoiser, "fused_loop", None)
+        if fused is not None:
+            first = self.sides[0].guidance
+            fused(first.scheduler, first.steps)
+
     # ----- set-up -----
     @property
     def task(self) -> str:

@@ -194,3 +194,23 @@ def test_bf16_plans_stay_within_millimetres_of_f32_on_the_shipped_pour_policy() 
                     assert b.extra[FUSED_LOOP]
                     worst.append(float(np.abs(a[:, :3] - b.actions[0][:, :3]).max()))
     assert max(worst) <= 0.005, f"bf16 moved a waypoint by {1000 * max(worst):.2f} mm (bound 5 mm)"
+
+
+def test_fastest_backend_times_each_candidate_that_imports(model_and_backend, monkeypatch) -> None:
+    """The studio's auto: the faster f32 backend by a timed forward; one that does not import is
+    left out, and with none left the torch network runs."""
+    import policy.backends as backends
+
+    model = model_and_backend[0]
+    name, timings = backends.fastest_backend(model, batch=2, threads=1, repeats=3)
+    assert name in timings and timings[name] == min(timings.values()) and "onnx" in timings
+    real = backends.make_denoiser
+
+    def without_openvino(model, backend, **kw):
+        if backend.startswith("openvino"):
+            raise ImportError("no openvino here")
+        return real(model, backend, **kw)
+
+    monkeypatch.setattr(backends, "make_denoiser", without_openvino)
+    assert backends.fastest_backend(model, batch=2, threads=1, repeats=3)[0] == "onnx"
+    assert backends.fastest_backend(model, batch=1, repeats=3, candidates=("openvino-loop",)) == ("torch", {})

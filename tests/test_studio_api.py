@@ -42,6 +42,9 @@ def test_read_endpoints_answer_viewers(http, studio) -> None:
     health = http.get("/api/health").json()
     assert health["status"] == "ok" and health["task"] == "pour"
     assert health["untrained"] is True and "UNTRAINED" in health["policy"]
+    # auto was timed at start: the faster of the f32 backends that import runs, and says so
+    timings = health["backend_forward_ms"]
+    assert "onnx" in timings and health["backend"] == min(timings, key=timings.get)
     assert "pour" in http.get("/api/tasks").json()["tasks"]
     skills = {s["name"]: s for s in http.get("/api/policies").json()["skills"]}
     assert skills["pour"]["targets"] == ["bowl", "pan"]

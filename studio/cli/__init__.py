@@ -53,7 +53,8 @@ BACKEND_CHOICES = ("auto", "torch", "onnx", "onnx-loop", "openvino-loop", "openv
 
 def add_backend_flag(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--backend", choices=BACKEND_CHOICES, default="auto",
-                        help="the closed loop's denoiser: auto (ONNX Runtime when it imports, else torch), torch, "
+                        help="the closed loop's denoiser: auto (ONNX Runtime when it imports, else torch; in the "
+                             "studio the faster of ONNX Runtime and OpenVINO, timed at start), torch, "
                              "onnx (one runtime call a denoising step), onnx-loop or openvino-loop (every unguided "
                              "step in one call; openvino-loop is the fastest measured, docs/results.md section 7, "
                              "and compiles for about 10 s at start), openvino-loop-bf16 (the same at bf16: faster "

@@ -375,6 +375,7 @@ def create_api(studio: Any) -> FastAPI:
         """``ready``: the start-up warm-up (instruction parser, every skill's scene) is done."""
         return {"status": "ok", "ready": studio.ready.is_set(), "task": state.task, "policy": state.source.label,
                 "untrained": state.source.untrained, "backend": state.loop.backend,
+                "backend_forward_ms": state.backend_timings,
                 "side_processes": state.side_processes, "viser_port": studio.viser_port,
                 "running": studio.runner.running, "error": studio.runner.error}
 

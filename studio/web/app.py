@@ -162,9 +162,14 @@ class Studio:
 
     def _warm_up(self) -> None:
         """Build now what the first instruction would (the parser's model, every skill's scene),
-        so that it answers within the API's second instead of 1.6-1.8 s."""
+        so that it answers within the API's second instead of 1.6-1.8 s, and the backend's
+        one-call loop, so that the first inference does not compile it."""
         from studio.web.state import warm_instructions
 
+        try:
+            self.state.loop.warm_up()
+        except Exception as exc:  # the first inference builds it again and reports what fails
+            print(f"backend warm-up failed: {type(exc).__name__}: {exc}", file=sys.stderr)
         try:
             with self.state.lock:
                 objects = self.state.loop.envs[0].objects_json()

@@ -225,7 +225,9 @@ class StudioState:
         policy_config: config for the untrained fallback policy (tiny in tests).
         shipped: run the task's shipped checkpoint when there is one (False: always the
             untrained fallback, as the interface tests do).
-        backend: the closed loop's denoiser (:func:`studio.closed_loop.resolve_backend`).
+        backend: the closed loop's denoiser (:func:`studio.closed_loop.resolve_backend`);
+            ``auto`` here is the faster f32 backend on this machine, timed once with the first
+            policy (:func:`policy.backends.fastest_backend`; the timings: :attr:`backend_timings`).
         side_processes: run every side but the first in its own process (:class:`sim.remote.EnvProcess`,
             built like ``env_factory``'s env), so the sides' physics and rendering use two cores.
     """
@@ -244,6 +246,7 @@ class StudioState:
         self.policy_config = policy_config
         self.shipped = shipped
         self.backend = backend
+        self.backend_timings: dict[str, float] = {}  # ms a forward per candidate, when auto was timed
         scene_seed, scene_obstacles = default_scene(task) if shipped else (0, ["box"])
         self.seed = scene_seed if seed is None else seed
         self.obstacles: list[Any] = list(scene_obstacles if obstacles is None else obstacles)
@@ -279,6 +282,8 @@ class StudioState:
         default = (model.config.guidance if model.config.guidance.mode != "none" else GuidanceParams()).replace(
             mode=GUIDED_MODE)
         self.source = source
+        if self.backend == "auto":
+            self.backend, self.backend_timings = self._fastest(model, len(envs))
         old = getattr(self, "loop", None)
         self.loop = ClosedLoop(model, envs, guidance=[default, default.replace(mode="none")], seed=self.seed,
                                backend=self.backend)
@@ -290,6 +295,17 @@ class StudioState:
         self.traces = [SideTrace() for _ in SIDE_LABELS]
         self.version += 1
         self._capture()
+
+    @staticmethod
+    def _fastest(model: Any, batch: int) -> tuple[str, dict[str, float]]:
+        """The faster f32 backend for this machine, or auto's fixed choice when none builds."""
+        import torch
+
+        from policy.backends import fastest_backend
+        from studio.closed_loop import resolve_backend
+
+        name, timings = fastest_backend(model, batch=batch, threads=torch.get_num_threads())
+        return (name if timings else resolve_backend("auto")), timings
 
     def _capture(self) -> None:
         """Publish a new :class:`Frame` and state document (call with the lock held)."""
