@@ -749,6 +749,114 @@ def project_hover_table() -> str:
     return "\n".join(out) if found else "Not run (the commands above, before and after the rule)."
 
 
+# The columns of a `bench policy` document's DDIM table: (heading, backend, the row's marks).
+BENCH_COLUMNS = (("torch", "torch", {}), ("onnx (per step)", "onnx", {"spinning": True}),
+                 ("onnx-loop", "onnx-loop", {"spinning": True}), ("openvino-loop", "openvino-loop", {}),
+                 ("openvino-loop, bf16", "openvino-loop", {"precision": "bf16"}))
+BENCH_MARKS = ("spinning", "precision", "intra_op_threads")
+
+
+def bench_policy_table(name: str) -> str:
+    """DDIM-16 rows of one `bench policy --json` document, the paper's cost and one C_ob: p50 ms
+    per backend (at two threads, spinning on), the ratio to the per-step onnx backend in brackets,
+    then what issue 22's targets read from the same run."""
+    doc = load(name)
+    if not doc:
+        return f"Not run (`docs/results/{name}.json`)."
+    rows = [r for r in doc["results"] if r["scheduler"] == "ddim" and r.get("cost", "ee") == "ee"
+            and r.get("c_ob", "once") == "once"]
+
+    def find(backend: str, marks: dict, mode: str, grad: str | None, batch: int, history: bool) -> dict | None:
+        for r in rows:
+            if (r["backend"], r["mode"], r.get("grad"), r["batch"], bool(r.get("history"))) != \
+                    (backend, mode, grad, batch, history):
+                continue
+            if all(r.get(k) == marks.get(k, True if k == "spinning" and backend.startswith("onnx") else None)
+                   for k in BENCH_MARKS):
+                return r
+        return None
+
+    keys = []
+    for r in rows:
+        key = (r["mode"], r.get("grad"), r["batch"], bool(r.get("history")))
+        if key not in keys:
+            keys.append(key)
+    head = " | ".join(c[0] for c in BENCH_COLUMNS)
+    out = [f"| mode | grad | batch | history | {head} |", "|---|---|---|---|" + "---|" * len(BENCH_COLUMNS)]
+    for mode, grad, batch, history in keys:
+        base = find("onnx", {"spinning": True}, mode, grad, batch, history)
+        cells = []
+        for _, backend, marks in BENCH_COLUMNS:
+            r = find(backend, marks, mode, grad, batch, history)
+            if r is None:
+                cells.append("")
+            elif base is None or backend == "onnx" and not marks.get("precision"):
+                cells.append(f"{r['ms_p50']}")
+            else:
+                cells.append(f"{r['ms_p50']} ({r['ms_p50'] / base['ms_p50']:.2f}x)")
+        out.append(f"| {mode} | {grad or ''} | {batch} | {'yes' if history else ''} | {' | '.join(cells)} |")
+
+    def best(mode: str, grad: str | None, batch: int) -> tuple[float, str] | None:
+        found = [(r["ms_p50"], h) for h, b, m in BENCH_COLUMNS
+                 if (r := find(b, m, mode, grad, batch, False)) is not None]
+        return min(found) if found else None
+
+    notes = []
+    if (b1 := best("none", None, 1)) is not None:
+        notes.append(f"DDIM-16 unguided at batch 1: {b1[0]} ms at best ({b1[1]}); target <= 15 ms")
+    if (b2 := best("clean", "cheap", 2)) is not None:
+        notes.append(f"the guided side-by-side batch (cheap gradient, batch 2): {b2[0]} ms at best ({b2[1]}); "
+                     "target <= 25 ms")
+    for backend, marks in (("torch", {}), ("onnx", {"spinning": True})):
+        ex, un = find(backend, marks, "clean", "exact", 1, False), find(backend, marks, "none", None, 1, False)
+        if ex and un:
+            notes.append(f"the exact gradient at batch 1 with the {backend} backend: {ex['ms_p50'] / un['ms_p50']:.2f}x "
+                         f"its unguided inference ({ex['ms_p50']} against {un['ms_p50']} ms); target <= 2x")
+    if notes:
+        out += ["", *[f"- {n}." for n in notes]]
+    return "\n".join(out)
+
+
+def bench_studio_capacity_table(name: str = "bench_studio_capacity") -> str:
+    """One row per `bench studio` setting of tests/bench/test_bench_studio.py's capacity run."""
+    doc = load(name)
+    if not doc:
+        return f"Not run (`docs/results/{name}.json`)."
+    out = ["| page | speed | backend asked | backend run | real-time factor | control steps a second a side | "
+           "inference ms | physics ms a step | render ms a step | scene updates the page got a second |",
+           "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in doc["rows"]:
+        speed = "real time (1)" if r["speed"] == 1 else "as fast as possible (0)"
+        out.append(f"| {'open' if r['page'] else 'none'} | {speed} | {r['backend_asked']} | {r['backend']} | "
+                   f"{r['real_time_factor']} | {r['control_steps_per_s_per_side']} | {r['inference_ms']:.0f} | "
+                   f"{r['physics_ms_per_step']} | {r['render_ms_per_step']} | {r['page_updates_per_s'] or '-'} |")
+    return "\n".join(out)
+
+
+def bf16_closed_loop_table() -> str:
+    """experiments/run.py bf16: pour's closed loop at f32 (onnx) and bf16 (openvino-loop-bf16)."""
+    out = ["| run | f32 (onnx) | bf16 (openvino-loop-bf16) | episodes where only f32 / only bf16 succeeded | "
+           "eval seconds, f32 / bf16 |", "|---|---|---|---|---|"]
+    for label, stem, both_key in (("success, no obstacle (seeds 0-19)", "pour_success", None),
+                                  ("project mode, section 10's bottle scenes: successful and collision-free",
+                                   "pour_project_bottle", "collision_free")):
+        a, b = load(f"{stem}_f32"), load(f"{stem}_bf16")
+        if not (a and b):
+            continue
+        if both_key is None:
+            ka, kb = [bool(e["success"]) for e in a["per_episode"]], [bool(e["success"]) for e in b["per_episode"]]
+        else:
+            ka, kb = [_ok(e[0]) for e in a["per_episode"]], [_ok(e[0]) for e in b["per_episode"]]
+        n = len(ka)
+        out.append(f"| {label} | {rate_ci(sum(ka), n)} | {rate_ci(sum(kb), n)} | "
+                   f"{sum(x and not y for x, y in zip(ka, kb))} / {sum(y and not x for x, y in zip(ka, kb))} | "
+                   f"{a['seconds']:.0f} / {b['seconds']:.0f} |")
+        if both_key is not None:
+            out[-1] = out[-1][:-1] + f"(collision-free {sum(e[0]['collision_free'] for e in a['per_episode'])} / " \
+                                     f"{sum(e[0]['collision_free'] for e in b['per_episode'])}) |"
+    return "\n".join(out) if len(out) > 2 else "Not run (`python experiments/run.py bf16`)."
+
+
 def bench_before_after_table(name: str) -> str:
     """A `bench studio` comparison of two commits (medians over the runs of each), one row a setting."""
     doc = load(name)
@@ -922,7 +1030,9 @@ PAPER_CLEAN = {("pour", "bottle"): 100, ("pour", "box"): 60, ("pour", "kettle"):
                ("pour", "laptop"): 60, ("brush", "bottle"): 40, ("tape_to_drawer", "bottle"): 20}
 # (task column, obstacle, document): another policy on the same scenes, shown below the shipped ones.
 PAPER_WAY_OTHER_POLICIES = (("brush, human-style demos", "bottle", "brush_human_paper_avoid_bottle"),
-                            ("brush, human-style demos", "kettle", "brush_human_paper_avoid_kettle"))
+                            ("brush, human-style demos", "kettle", "brush_human_paper_avoid_kettle"),
+                            ("tape_to_drawer, human-style demos", "bottle", "tape_to_drawer_human_paper_avoid_bottle"),
+                            ("tape_to_drawer, human-style demos", "kettle", "tape_to_drawer_human_paper_avoid_kettle"))
 PAPER_NO_LAST = {"noisy": {"bottle": 0, "box": 0, "kettle": 0}, "clean": {"bottle": 100, "box": 60, "kettle": 80}}
 
 
@@ -1130,6 +1240,9 @@ SECTIONS = {
     "paper_way_margin": paper_way_margin_table,
     "project_now": project_now_table,
     "bench_environment_map": lambda: bench_before_after_table("bench_studio_environment_map"),
+    "bench_policy_zen5": lambda: bench_policy_table("bench_policy_zen5"),
+    "bench_studio_capacity": bench_studio_capacity_table,
+    "bf16_closed_loop": bf16_closed_loop_table,
 }
 
 

@@ -66,43 +66,40 @@ def test_bench_studio_side_processes() -> None:
         (ROOT / "docs" / "results" / "bench_studio_side_processes.json").write_text(json.dumps(doc, indent=1) + "\n")
 
 
-def test_bench_studio_speed() -> None:
+# (page, speed, backend): the loop at real time and as fast as possible, the backends at speed 0
+CAPACITY_SETTINGS = ((False, "1", "auto"), (False, "0", "auto"), (False, "0", "onnx"), (False, "0", "openvino-loop"),
+                     (False, "0", "openvino-loop-bf16"), (True, "1", "auto"), (True, "0", "auto"))
+
+
+def test_bench_studio_capacity() -> None:
     """What the loop sustains (issue 22's real-time factor): the runner at real time (speed 1,
     the studio's default, where a step without an inference waits out its 100 ms) and as fast
-    as possible (speed 0), with the page open and without, each pair in the order 1, 0, 0, 1;
-    written to docs/results/bench_studio_speed.json when ``LAN_O3DP_BENCH_WRITE=1``."""
+    as possible (speed 0), with the page open and without, and each backend at speed 0 without
+    the page, one run a setting; written to docs/results/bench_studio_capacity.json when
+    ``LAN_O3DP_BENCH_WRITE=1``."""
     import os
     import platform
-    import statistics
 
     rows = []
-    for page in (True, False):
-        for speed in ("1", "0", "0", "1"):
-            cmd = [sys.executable, "-m", "studio", "bench", "studio", "--json", "--seconds", "20", "--speed", speed]
-            out = subprocess.run(cmd + ([] if page else ["--no-page"]), cwd=ROOT, capture_output=True, text=True,
-                                 timeout=900)
-            assert out.returncode == 0, out.stderr[-2000:]
-            doc = json.loads(out.stdout)
-            assert doc["speed"] == float(speed) and doc["page"] is page
-            assert doc["inferences"] >= 1, "no inference ran during the measurement"
-            rows.append({k: doc[k] for k in ("page", "speed", "control_steps_per_s_per_side", "real_time_factor",
-                                             "page_updates_per_s", "page_frames_drawn_per_s", "inference_ms",
-                                             "physics_ms_per_step", "render_ms_per_step", "policy", "backend",
-                                             "side_processes")})
-    summary = []
-    for page in (True, False):
-        rtf = {s: statistics.median(r["real_time_factor"] for r in rows if r["page"] is page and r["speed"] == s)
-               for s in (1.0, 0.0)}
-        ups = statistics.median(r["page_updates_per_s"] for r in rows if r["page"] is page) if page else None
-        summary.append({"page": page, "real_time_factor_speed_1": rtf[1.0], "real_time_factor_speed_0": rtf[0.0],
-                        "page_updates_per_s": ups})
-        print(f"page {'open' if page else 'closed'}: real-time factor {rtf[1.0]} at real time, {rtf[0.0]} as fast "
-              f"as possible (target >= 1.5; medians of two)")
+    for page, speed, backend in CAPACITY_SETTINGS:
+        cmd = [sys.executable, "-m", "studio", "bench", "studio", "--json", "--seconds", "20", "--speed", speed,
+               "--backend", backend] + ([] if page else ["--no-page"])
+        out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900)
+        assert out.returncode == 0, out.stderr[-2000:]
+        doc = json.loads(out.stdout)
+        assert doc["speed"] == float(speed) and doc["page"] is page
+        assert doc["inferences"] >= 1, "no inference ran during the measurement"
+        rows.append({"backend_asked": backend, **{k: doc[k] for k in (
+            "page", "speed", "backend", "real_time_factor", "control_steps_per_s_per_side", "inference_ms",
+            "physics_ms_per_step", "render_ms_per_step", "page_updates_per_s", "page_frames_drawn_per_s", "policy",
+            "side_processes")}})
+        print(f"page {'open' if page else 'none'}, speed {speed}, backend {backend} ({doc['backend']}): real-time "
+              f"factor {doc['real_time_factor']}, inference {doc['inference_ms']} ms (target >= 1.5)")
     if os.environ.get("LAN_O3DP_BENCH_WRITE") == "1":
-        doc = {"command": "lan-o3dp bench studio --json --seconds 20 --speed 1|0 [--no-page]",
-               "order": "per page setting: 1, 0, 0, 1", "machine": f"{platform.machine()}, {os.cpu_count()} CPUs",
-               "summary": summary, "rows": rows}
-        (ROOT / "docs" / "results" / "bench_studio_speed.json").write_text(json.dumps(doc, indent=1) + "\n")
+        doc = {"command": "lan-o3dp bench studio --json --seconds 20 --speed S --backend B [--no-page]",
+               "order": "as in the rows, one run each", "machine": f"{platform.machine()}, {os.cpu_count()} CPUs",
+               "rows": rows}
+        (ROOT / "docs" / "results" / "bench_studio_capacity.json").write_text(json.dumps(doc, indent=1) + "\n")
 
 
 def test_bench_studio_idle_cpu() -> None:
