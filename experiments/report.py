@@ -833,27 +833,36 @@ def bench_studio_capacity_table(name: str = "bench_studio_capacity") -> str:
     return "\n".join(out)
 
 
+# experiments/run.py bf16's backends: (column, document suffix).
+BF16_RUNS = (("f32, ONNX Runtime (onnx)", "f32"), ("f32, OpenVINO (openvino-loop)", "f32_openvino"),
+             ("bf16, OpenVINO (openvino-loop-bf16)", "bf16"))
+
+
 def bf16_closed_loop_table() -> str:
-    """experiments/run.py bf16: pour's closed loop at f32 (onnx) and bf16 (openvino-loop-bf16)."""
-    out = ["| run | f32 (onnx) | bf16 (openvino-loop-bf16) | episodes where only f32 / only bf16 succeeded | "
-           "eval seconds, f32 / bf16 |", "|---|---|---|---|---|"]
-    for label, stem, both_key in (("success, no obstacle (seeds 0-19)", "pour_success", None),
-                                  ("project mode, section 10's bottle scenes: successful and collision-free",
-                                   "pour_project_bottle", "collision_free")):
-        a, b = load(f"{stem}_f32"), load(f"{stem}_bf16")
-        if not (a and b):
+    """experiments/run.py bf16: pour's closed loop on each backend, the same seeds; the project
+    row counts successful and collision-free episodes, collision-free in brackets."""
+    out = [f"| run | {' | '.join(c for c, _ in BF16_RUNS)} | episodes only f32 (onnx) / only bf16 completed | "
+           "eval seconds, in the columns' order |", "|---|---|---|---|---|---|"]
+    for label, stem, project in (("success without an obstacle", "pour_success", False),
+                                 ("project mode, section 10's bottle scenes", "pour_project_bottle", True)):
+        docs = [load(f"{stem}_{tag}") for _, tag in BF16_RUNS]
+        if docs[0] is None or docs[2] is None:
             continue
-        if both_key is None:
-            ka, kb = [bool(e["success"]) for e in a["per_episode"]], [bool(e["success"]) for e in b["per_episode"]]
-        else:
-            ka, kb = [_ok(e[0]) for e in a["per_episode"]], [_ok(e[0]) for e in b["per_episode"]]
-        n = len(ka)
-        out.append(f"| {label} | {rate_ci(sum(ka), n)} | {rate_ci(sum(kb), n)} | "
-                   f"{sum(x and not y for x, y in zip(ka, kb))} / {sum(y and not x for x, y in zip(ka, kb))} | "
-                   f"{a['seconds']:.0f} / {b['seconds']:.0f} |")
-        if both_key is not None:
-            out[-1] = out[-1][:-1] + f"(collision-free {sum(e[0]['collision_free'] for e in a['per_episode'])} / " \
-                                     f"{sum(e[0]['collision_free'] for e in b['per_episode'])}) |"
+        cells, kept = [], []
+        for doc in docs:
+            if doc is None:
+                cells.append("not run")
+                kept.append(None)
+                continue
+            eps = doc["per_episode"]
+            ok = [_ok(e[0]) for e in eps] if project else [bool(e["success"]) for e in eps]
+            free = f" (collision-free {sum(e[0]['collision_free'] for e in eps)})" if project else ""
+            cells.append(f"{rate_ci(sum(ok), len(ok))}{free}")
+            kept.append(ok)
+        a, b = kept[0], kept[2]
+        seconds = " / ".join("-" if d is None else f"{d['seconds']:.0f}" for d in docs)
+        out.append(f"| {label}, {len(a)} episodes | {' | '.join(cells)} | {sum(x and not y for x, y in zip(a, b))} / "
+                   f"{sum(y and not x for x, y in zip(a, b))} | {seconds} |")
     return "\n".join(out) if len(out) > 2 else "Not run (`python experiments/run.py bf16`)."
 
 

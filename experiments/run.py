@@ -493,7 +493,10 @@ def paper_way_human(task: str = "brush") -> list[tuple[str, str]]:
             if t == "tape_to_drawer" and o == "kettle":
                 where = f"--placement slide_clear --seed 0 --episodes {PAPER_EPISODES}"
             else:
-                where = f"--placement blocked --seed {BLOCKED_EVAL_SEED} --episodes {PAPER_EPISODES}"
+                n = min(PAPER_EPISODES, listed_scenes(t, o))
+                if n == 0:
+                    continue
+                where = f"--placement blocked --seed {BLOCKED_EVAL_SEED} --episodes {n}"
             cmds.append((f"{task}_human_paper_avoid_{o}",
                          f"eval avoidance --task {task} --checkpoint {c} --obstacle {o} {where} "
                          f"--rho noisy={rho['noisy']:g},clean={rho['clean']:g} --margin 0.05 "
@@ -515,11 +518,12 @@ def project_now() -> list[tuple[str, str]]:
     return cmds
 
 
-# Issue 22: bf16 (openvino-loop-bf16) against f32 (the per-step onnx backend, auto's choice) in the
-# closed loop: pour's success without an obstacle, and its project mode on section 10's bottle scenes.
+# Issue 22: bf16 (openvino-loop-bf16) against f32 (the per-step onnx backend, eval's auto, and
+# OpenVINO's own f32 loop: the same runtime and path as bf16) in the closed loop: pour's success
+# without an obstacle, and its project mode on section 10's bottle scenes.
 def bf16() -> list[tuple[str, str]]:
     cmds = []
-    for backend, tag in (("onnx", "f32"), ("openvino-loop-bf16", "bf16")):
+    for backend, tag in (("onnx", "f32"), ("openvino-loop", "f32_openvino"), ("openvino-loop-bf16", "bf16")):
         cmds += [(f"pour_success_{tag}", f"eval success --task pour --checkpoint studio/checkpoints/pour "
                                          f"--episodes {EVAL_EPISODES} --backend {backend} --json"),
                  (f"pour_project_bottle_{tag}", f"eval avoidance --task pour --checkpoint studio/checkpoints/pour "

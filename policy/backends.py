@@ -16,6 +16,7 @@ the per-step path otherwise.
 from __future__ import annotations
 
 import io
+import sys
 import threading
 import warnings
 from typing import Callable
@@ -240,6 +241,11 @@ class OnnxDenoiser:
         self.options.add_session_config_entry("session.intra_op.allow_spinning", "1" if spinning else "0")
         self.session = self._session(_unet_onnx(model))
 
+    @property
+    def spinning(self) -> bool:
+        """Whether the session's intra-op threads busy-wait between runs."""
+        return self.options.get_session_config_entry("session.intra_op.allow_spinning") == "1"
+
     def _session(self, graph: bytes):
         import onnxruntime as ort
 
@@ -337,14 +343,16 @@ def make_denoiser(model: DiffusionPolicyModel, backend: str, *, threads: int | N
     raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
 
 
-# The f32 backends the studio's ``auto`` chooses between (their samples agree within 1e-4).
-FASTEST_CANDIDATES = ("onnx", "openvino-loop")
+# The f32 backends the studio's ``auto`` chooses between (their samples agree within 1e-4): both
+# with the one-call loop, which the studio's default batch (project beside unguided) takes.
+FASTEST_CANDIDATES = ("onnx-loop", "openvino-loop")
 
 
 def fastest_backend(model: DiffusionPolicyModel, *, batch: int, threads: int | None = None, repeats: int = 20,
                     candidates: tuple[str, ...] = FASTEST_CANDIDATES) -> tuple[str, dict[str, float]]:
     """The candidate whose U-Net forward at ``batch`` is fastest on this machine, and every
-    candidate's median ms (a candidate that does not import is left out).
+    candidate's median ms; a candidate that does not build or run here (not installed, or its
+    runtime fails on this machine) is left out.
 
     A DDIM inference is the forward run once per denoising step, so the forward orders the
     backends as the inference does; it takes a second or two, where compiling OpenVINO's
@@ -360,15 +368,16 @@ def fastest_backend(model: DiffusionPolicyModel, *, batch: int, threads: int | N
     for name in candidates:
         try:
             denoiser = make_denoiser(model, name, threads=threads, spinning=False)
-        except ImportError:
+            for _ in range(3):
+                denoiser(sample, timestep, cond)
+            seconds = []
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                denoiser(sample, timestep, cond)
+                seconds.append(time.perf_counter() - t0)
+        except Exception as exc:  # noqa: BLE001 - any failure leaves the candidate out, never the studio
+            print(f"backend {name} left out of auto: {type(exc).__name__}: {exc}", file=sys.stderr)
             continue
-        for _ in range(3):
-            denoiser(sample, timestep, cond)
-        seconds = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            denoiser(sample, timestep, cond)
-            seconds.append(time.perf_counter() - t0)
         timings[name] = round(1000 * float(np.median(seconds)), 3)
     if not timings:
         return "torch", timings

@@ -70,6 +70,7 @@ def _held_offsets(batch: int, n: int = 64) -> np.ndarray:
 
 # The backends timed by name; bf16 is timed as a setting of openvino-loop (LOOP_VARIANTS).
 TIMED_BACKENDS = tuple(b for b in BACKENDS if b != "openvino-loop-bf16")
+LOOP_BACKENDS = ("onnx-loop", "openvino-loop", "openvino-loop-bf16")  # with a one-call DDIM loop
 
 # The one-graph backends' other settings. They and the one-graph backends at their defaults are
 # timed on the rows a backend can change: the unguided ones (the whole loop in one call), noisy
@@ -84,7 +85,7 @@ def _variants(backends: tuple[str, ...], spinning: tuple[bool, ...], threads: in
     backend at its defaults and in :data:`LOOP_VARIANTS`."""
     out = [("torch", {}, True)] if "torch" in backends else []
     out += [("onnx", {"spinning": spin}, True) for spin in spinning if "onnx" in backends]
-    for backend in (b for b in backends if b.endswith("-loop")):
+    for backend in (b for b in backends if b in LOOP_BACKENDS):
         out.append((backend, {}, False))
         out += [(backend, settings, False) for name, settings in LOOP_VARIANTS if name == backend]
     return out
@@ -135,7 +136,7 @@ def bench_policy(*, preset: str = "default", threads: int = 2, repeats_ddim: int
         if "precision" in settings:
             marks["precision"] = settings["precision"]
         for kind, steps in [(k, n) for k, n in SCHEDULES if k in schedulers]:
-            if backend.endswith("-loop") and kind != "ddim":
+            if backend in LOOP_BACKENDS and kind != "ddim":
                 continue  # the one-graph loop is DDIM's; DDPM runs as the per-step backend would
             repeats = repeats_ddim if kind == "ddim" else repeats_ddpm
             cases = _guided_cases(kind, steps) if every else [

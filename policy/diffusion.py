@@ -445,8 +445,8 @@ class DiffusionPolicyModel(nn.Module):
                  t: int) -> tuple[torch.Tensor, "_GraphRows | None"]:
         """The network's output for every member (detached), and for the members in ``graph``
         (those guided by the exact gradient at this step) their inputs and clean estimates with
-        the torch network's graph. The others run ``net`` without one: a member that needs no
-        gradient neither waits for the slower torch network nor widens its backward pass."""
+        the torch network's graph. The others run ``net`` without one (torch when ``net`` spins):
+        a member that needs no gradient does not widen the backward pass."""
         if not bool(graph.any()):
             with torch.no_grad():
                 return net(a_k, t_batch, cond), None
@@ -459,8 +459,11 @@ class DiffusionPolicyModel(nn.Module):
             return out_rows.detach(), _GraphRows(rows, a_in, x0)
         rest = (~graph).nonzero().squeeze(1)
         out = torch.empty_like(a_k)
+        # A backend whose threads spin between calls holds the cores the torch backward needs
+        # (docs/results.md section 7): the rest then runs torch too, without a graph.
+        other = self.unet if getattr(net, "spinning", False) else net
         with torch.no_grad():
-            out[rest] = net(a_k[rest], t_batch[rest], cond[rest])
+            out[rest] = other(a_k[rest], t_batch[rest], cond[rest])
         out[rows] = out_rows.detach()
         return out, _GraphRows(rows, a_in, x0)
 

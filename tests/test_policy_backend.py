@@ -116,12 +116,14 @@ def test_a_member_guided_during_denoising_keeps_the_per_step_path(model_and_back
     np.testing.assert_allclose(out.actions, ref.actions, atol=1e-4)
 
 
-@pytest.mark.parametrize("backend", ["torch", "onnx"])
+@pytest.mark.parametrize("backend", ["torch", "onnx spinning", "onnx quiet"])
 def test_an_exact_member_beside_an_unguided_one_samples_as_each_alone(model_and_backend, backend) -> None:
     """Only the exact-gradient member runs the torch network with a graph; its neighbour in the
-    batch runs the backend. Each comes out as it would in a batch of its own."""
+    batch runs the backend (torch when the backend's threads spin). Each comes out as it would
+    in a batch of its own."""
     model, onnx = model_and_backend
-    denoiser = onnx if backend == "onnx" else None
+    denoiser = {"torch": None, "onnx spinning": onnx, "onnx quiet": OnnxDenoiser(model, threads=1, spinning=False)}[backend]
+    assert denoiser is None or denoiser.spinning is (backend == "onnx spinning")
     eps = make_episodes()
     obs = obs_batch(eps)
     c_ob = np.array([0.5, 0.0, 0.1])
@@ -196,14 +198,14 @@ def test_bf16_plans_stay_within_millimetres_of_f32_on_the_shipped_pour_policy() 
     assert max(worst) <= 0.005, f"bf16 moved a waypoint by {1000 * max(worst):.2f} mm (bound 5 mm)"
 
 
-def test_fastest_backend_times_each_candidate_that_imports(model_and_backend, monkeypatch) -> None:
-    """The studio's auto: the faster f32 backend by a timed forward; one that does not import is
-    left out, and with none left the torch network runs."""
+def test_fastest_backend_times_each_candidate_that_builds(model_and_backend, monkeypatch) -> None:
+    """The studio's auto: the faster f32 backend by a timed forward; one that does not import or
+    whose runtime fails is left out, and with none left the torch network runs."""
     import policy.backends as backends
 
     model = model_and_backend[0]
     name, timings = backends.fastest_backend(model, batch=2, threads=1, repeats=3)
-    assert name in timings and timings[name] == min(timings.values()) and "onnx" in timings
+    assert name in timings and timings[name] == min(timings.values()) and "onnx-loop" in timings
     real = backends.make_denoiser
 
     def without_openvino(model, backend, **kw):
@@ -211,6 +213,12 @@ def test_fastest_backend_times_each_candidate_that_imports(model_and_backend, mo
             raise ImportError("no openvino here")
         return real(model, backend, **kw)
 
-    monkeypatch.setattr(backends, "make_denoiser", without_openvino)
-    assert backends.fastest_backend(model, batch=2, threads=1, repeats=3)[0] == "onnx"
+    def broken_openvino(model, backend, **kw):
+        if backend.startswith("openvino"):
+            raise RuntimeError("this CPU plugin cannot compile the graph")
+        return real(model, backend, **kw)
+
+    for replacement in (without_openvino, broken_openvino):
+        monkeypatch.setattr(backends, "make_denoiser", replacement)
+        assert backends.fastest_backend(model, batch=2, threads=1, repeats=3)[0] == "onnx-loop"
     assert backends.fastest_backend(model, batch=1, repeats=3, candidates=("openvino-loop",)) == ("torch", {})

@@ -44,7 +44,7 @@ def test_read_endpoints_answer_viewers(http, studio) -> None:
     assert health["untrained"] is True and "UNTRAINED" in health["policy"]
     # auto was timed at start: the faster of the f32 backends that import runs, and says so
     timings = health["backend_forward_ms"]
-    assert "onnx" in timings and health["backend"] == min(timings, key=timings.get)
+    assert "onnx-loop" in timings and health["backend"] == min(timings, key=timings.get)
     assert "pour" in http.get("/api/tasks").json()["tasks"]
     skills = {s["name"]: s for s in http.get("/api/policies").json()["skills"]}
     assert skills["pour"]["targets"] == ["bowl", "pan"]

@@ -154,7 +154,8 @@ def _bench(args: argparse.Namespace) -> int:
                     environment_map=_environment_map(args.environment_map))
     try:
         studio.start_background()
-        studio.ready.wait(180)  # the warm-up (the parser's model, the backend's one-call loop) is not measured
+        if not studio.ready.wait(180):  # the warm-up (the parser's model, the backend's loop) is not measured
+            raise CliError("the studio's warm-up did not finish within 180 s; nothing was measured")
         result = measure_page_updates(studio.viewer_url if args.page else None, studio, args.seconds,
                                       viewport=(args.width, args.height), speed=args.speed)
         result.update({

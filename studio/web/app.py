@@ -158,7 +158,8 @@ class Studio:
         self._http: Any = None
         self._http_thread: threading.Thread | None = None
         self.ready = threading.Event()  # set once the warm-up below is done (GET /api/health says so)
-        threading.Thread(target=self._warm_up, name="studio-warm-up", daemon=True).start()
+        # not a daemon, as the state's backend build (a runtime compiling at exit aborts the process)
+        threading.Thread(target=self._warm_up, name="studio-warm-up", daemon=False).start()
 
     def _warm_up(self) -> None:
         """Build now what the first instruction would (the parser's model, every skill's scene),
@@ -167,7 +168,7 @@ class Studio:
         from studio.web.state import warm_instructions
 
         try:
-            self.state.loop.warm_up()
+            self.state.loop.warm_up()  # waits for the build the state started, if it is still going
         except Exception as exc:  # the first inference builds it again and reports what fails
             print(f"backend warm-up failed: {type(exc).__name__}: {exc}", file=sys.stderr)
         try:

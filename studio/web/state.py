@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import functools
 import math
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -287,6 +288,7 @@ class StudioState:
         old = getattr(self, "loop", None)
         self.loop = ClosedLoop(model, envs, guidance=[default, default.replace(mode="none")], seed=self.seed,
                                backend=self.backend)
+        self._warm_in_background(self.loop)
         if old is not None:  # the last task's simulations (a side's process exits here)
             for env in old.envs:
                 env.close()
@@ -295,6 +297,20 @@ class StudioState:
         self.traces = [SideTrace() for _ in SIDE_LABELS]
         self.version += 1
         self._capture()
+
+    @staticmethod
+    def _warm_in_background(loop: ClosedLoop) -> None:
+        """Build ``loop``'s one-call DDIM loop in a thread, without the lock: an inference that
+        comes first waits for that build (the backend's own lock) instead of starting another."""
+        def warm() -> None:
+            try:
+                loop.warm_up()
+            except Exception as exc:  # the first inference builds it again and reports what fails
+                print(f"backend warm-up failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+
+        # Not a daemon: a runtime compiling while the interpreter exits aborts the process
+        # ("terminate called without an active exception"); exit waits for the build instead.
+        threading.Thread(target=warm, name="studio-backend-warm-up", daemon=False).start()
 
     @staticmethod
     def _fastest(model: Any, batch: int) -> tuple[str, dict[str, float]]:
@@ -413,6 +429,7 @@ class StudioState:
         with self.lock:
             guidance = [s.guidance for s in self.loop.sides]
             self.loop = ClosedLoop(model, self.loop.envs, guidance=guidance, seed=self.seed, backend=self.backend)
+            self._warm_in_background(self.loop)
             self.loop.cancel = self.cancel.is_set
             self.source = PolicySource(f"checkpoint {Path(path)}", Path(path), False)
         self.reset()
