@@ -604,12 +604,35 @@ class StudioState:
         return dict(self._state_doc)
 
 
+# How far the paced loop may fall behind its clock before the clock starts again from now
+# (rather than the loop running flat out until it has caught up).
+MAX_LAG_S = 1.0
+
+
+def pace(anchor: tuple[float, float] | None, now: float, dt: float, speed: float) -> tuple[float, tuple[float, float]]:
+    """One step of the runner's clock: ``(seconds to wait, new anchor)``.
+
+    ``anchor`` is ``(wall time, simulated seconds since then)`` when the clock started (None:
+    start it at the step that just ended, ``now``). A step is due ``simulated / speed`` after
+    the anchor, so steps faster than ``dt / speed`` make up for one that ran long (the one that
+    waited for an inference), and the loop keeps real time whenever it can on average. Behind
+    by more than :data:`MAX_LAG_S`, the clock starts again from ``now``."""
+    if anchor is None:
+        return 0.0, (now, 0.0)
+    wall, simulated = anchor[0], anchor[1] + dt
+    due = wall + simulated / speed
+    if now - due > MAX_LAG_S:
+        return 0.0, (now, 0.0)
+    return max(0.0, due - now), (wall, simulated)
+
+
 class Runner:
     """Steps a :class:`StudioState` in a background thread: start, pause, single step, speed.
 
-    Simulated time waits for inference: a control step (``dt`` simulated seconds) is never
-    shorter than ``dt / speed`` of wall time, and is longer when inference is slower. The
-    achieved real-time factor (simulated / wall seconds) is :attr:`real_time_factor`.
+    Simulated time waits for inference, and catches up after it: a step is due ``dt / speed``
+    after the one before on a running clock (:func:`pace`), so the steps between two
+    inferences make up for the one that waited. The achieved real-time factor (simulated /
+    wall seconds) is :attr:`real_time_factor`.
     """
 
     def __init__(self, state: StudioState) -> None:
@@ -622,6 +645,8 @@ class Runner:
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._pending_steps = 0
+        self._clock: tuple[float, float] | None = None  # pace()'s anchor; None: not pacing
+        self._clock_speed = 0.0
         self._thread = threading.Thread(target=self._run, name="studio-runner", daemon=True)
         self._thread.start()
 
@@ -650,6 +675,7 @@ class Runner:
     def _run(self) -> None:
         while not self._stop.is_set():
             if not self.running and self._pending_steps == 0:
+                self._clock = None  # paused: the clock starts again with the next run
                 self._wake.wait(0.1)
                 self._wake.clear()
                 continue
@@ -673,9 +699,13 @@ class Runner:
                 continue
             dt = self.state.loop.sides[0].env.dt
             if self.speed > 0 and self.running:
-                rest = dt / self.speed - (time.perf_counter() - t0)
+                if self._clock is None or self._clock_speed != self.speed:
+                    self._clock, self._clock_speed = (t0, 0.0), self.speed  # this step is the clock's first
+                rest, self._clock = pace(self._clock, time.perf_counter(), dt, self.speed)
                 if rest > 0:
                     self._stop.wait(rest)
+            else:
+                self._clock = None
             wall = time.perf_counter() - t0
             rtf = dt / max(wall, 1e-6)
             self.real_time_factor = rtf if self.real_time_factor == 0 else 0.8 * self.real_time_factor + 0.2 * rtf
