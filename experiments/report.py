@@ -1251,6 +1251,7 @@ SECTIONS = {
     "bench_environment_map": lambda: bench_before_after_table("bench_studio_environment_map"),
     "bench_policy_zen5": lambda: bench_policy_table("bench_policy_zen5"),
     "bench_studio_capacity": bench_studio_capacity_table,
+    "bench_pacing": lambda: bench_before_after_table("bench_studio_pacing"),
     "bf16_closed_loop": bf16_closed_loop_table,
 }
 
