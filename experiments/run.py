@@ -252,17 +252,26 @@ def blocked_scripted() -> list[tuple[str, str]]:
             for t, obstacles in BLOCKED_SETTINGS.items() for o in obstacles]
 
 
+def human_training(task: str, tag: str = "") -> tuple[str, list[tuple[str, str]]]:
+    """The human-style policy's checkpoint, and the commands that collect its 40 demonstrations,
+    train it (section 8's recipe) and measure its success without an obstacle. ``tag`` marks a
+    second run of the same recipe in the documents' names (``_retrain``)."""
+    run, store = f"runs/train/{task}_human", f"runs/demos/{task}_human.zarr"
+    c = f"{run}/checkpoint"
+    return c, [
+        (f"collect_{task}_human{tag}", f"demos collect --task {task} --episodes 40 --seed 1000 --out {store} "
+                                       "--style human --no-progress --json"),
+        (f"train_{task}_human{tag}", " ".join(f"train --task {task} --demos {store} --out {run} "
+                                              f"--epochs {HUMAN_EPOCHS[task]} --prediction sample {TRAIN_1}".split())),
+        (f"{task}_human{tag}_success", f"eval success --task {task} --checkpoint {c} --episodes {EVAL_EPISODES} --json"),
+    ]
+
+
 def blocked_human(task: str) -> list[tuple[str, str]]:
     """Collect with the human style, train, then success, probe, calibration and avoidance on the
     blocked-path scenes (the probe of the scripted policy beside it)."""
-    run, store = f"runs/train/{task}_human", f"runs/demos/{task}_human.zarr"
-    c = f"{run}/checkpoint"
-    cmds = [
-        (f"collect_{task}_human", f"demos collect --task {task} --episodes 40 --seed 1000 --out {store} --style human "
-                                  "--no-progress --json"),
-        (f"train_{task}_human", " ".join(f"train --task {task} --demos {store} --out {run} --epochs {HUMAN_EPOCHS[task]} "
-                                         f"--prediction sample {TRAIN_1}".split())),
-        (f"{task}_human_success", f"eval success --task {task} --checkpoint {c} --episodes {EVAL_EPISODES} --json"),
+    c, cmds = human_training(task)
+    cmds += [
         (f"{task}_probe", f"eval probe --task {task} --checkpoint studio/checkpoints/{task} --json"),
         (f"{task}_human_probe", f"eval probe --task {task} --checkpoint {c} --json"),
         (f"{task}_human_calibrate", f"eval calibrate --task {task} --checkpoint {c} --obstacles {BLOCKED_CALIBRATION[task][0]} "
@@ -442,6 +451,15 @@ def listed_scenes(task: str, obstacle: str, start: int = BLOCKED_EVAL_SEED) -> i
     return sum(s >= start for s in json.loads(path.read_text())["accepted"]) if path.exists() else 0
 
 
+def paper_scenes(task: str, obstacle: str) -> str | None:
+    """The scene flags of one paper setting: the first listed blocked-path scenes (None when the
+    list has none), or the slide_clear scenes for tape_to_drawer's kettle, which has no blocked one."""
+    if task == "tape_to_drawer" and obstacle == "kettle":
+        return f"--placement slide_clear --seed 0 --episodes {PAPER_EPISODES}"
+    n = min(PAPER_EPISODES, listed_scenes(task, obstacle))
+    return f"--placement blocked --seed {BLOCKED_EVAL_SEED} --episodes {n}" if n else None
+
+
 def paper_way() -> list[tuple[str, str]]:
     cmds = [(f"{t}_paper_calibrate", f"eval calibrate --task {t} --checkpoint studio/checkpoints/{t} --obstacles {obstacles} "
                                      f"--placement blocked --seed 2000 --episodes 6 --modes noisy,clean --rhos {RHO_GRID} --json")
@@ -452,13 +470,9 @@ def paper_way() -> list[tuple[str, str]]:
             continue
         rho = json.loads(calib.read_text())["rho"]
         rhos = f"--rho noisy={rho['noisy']:g},clean={rho['clean']:g}"
-        if t == "tape_to_drawer" and o == "kettle":
-            where = f"--placement slide_clear --seed 0 --episodes {PAPER_EPISODES}"
-        else:
-            n = min(PAPER_EPISODES, listed_scenes(t, o))
-            if n == 0:
-                continue
-            where = f"--placement blocked --seed {BLOCKED_EVAL_SEED} --episodes {n}"
+        where = paper_scenes(t, o)
+        if where is None:
+            continue
         base = f"eval avoidance --task {t} --checkpoint studio/checkpoints/{t} --obstacle {o} {where} {rhos}"
         cmds.append((f"{t}_paper_avoid_{o}", f"{base} --modes none,noisy,clean,project{_margin4(t)} --json"))
         if t == "pour" and o in PAPER_LAST_STEP:
@@ -472,14 +486,8 @@ def paper_way() -> list[tuple[str, str]]:
 # demonstrations were collected in section 8 and never trained on. Calibration obstacles and
 # placements are paper_way's (tape_to_drawer's kettle has no blocked scene: slide_clear).
 def paper_way_human(task: str = "brush") -> list[tuple[str, str]]:
-    run, store = f"runs/train/{task}_human", f"runs/demos/{task}_human.zarr"
-    c = f"{run}/checkpoint"
-    cmds = [
-        (f"collect_{task}_human_retrain", f"demos collect --task {task} --episodes 40 --seed 1000 --out {store} "
-                                          "--style human --no-progress --json"),
-        (f"train_{task}_human_retrain", " ".join(f"train --task {task} --demos {store} --out {run} "
-                                                 f"--epochs {HUMAN_EPOCHS[task]} --prediction sample {TRAIN_1}".split())),
-        (f"{task}_human_retrain_success", f"eval success --task {task} --checkpoint {c} --episodes {EVAL_EPISODES} --json"),
+    c, cmds = human_training(task, "_retrain")
+    cmds += [
         (f"{task}_human_paper_calibrate", f"eval calibrate --task {task} --checkpoint {c} "
                                           f"--obstacles {PAPER_CALIBRATION[task]} --placement blocked --seed 2000 "
                                           f"--episodes 6 --modes noisy,clean --rhos {RHO_GRID} --json"),
@@ -490,13 +498,9 @@ def paper_way_human(task: str = "brush") -> list[tuple[str, str]]:
         for t, o in PAPER_SETTINGS:
             if t != task:
                 continue
-            if t == "tape_to_drawer" and o == "kettle":
-                where = f"--placement slide_clear --seed 0 --episodes {PAPER_EPISODES}"
-            else:
-                n = min(PAPER_EPISODES, listed_scenes(t, o))
-                if n == 0:
-                    continue
-                where = f"--placement blocked --seed {BLOCKED_EVAL_SEED} --episodes {n}"
+            where = paper_scenes(t, o)
+            if where is None:
+                continue
             cmds.append((f"{task}_human_paper_avoid_{o}",
                          f"eval avoidance --task {task} --checkpoint {c} --obstacle {o} {where} "
                          f"--rho noisy={rho['noisy']:g},clean={rho['clean']:g} --margin 0.05 "
